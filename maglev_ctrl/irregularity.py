@@ -1,0 +1,85 @@
+"""Vertical rail irregularity from the PSD of eq 14, by spectral representation.
+
+    S(Omega) = A_v Omega_c^2 / ((Omega^2 + Omega_r^2)(Omega^2 + Omega_c^2))      (eq 14)
+
+S is read as a one-sided PSD in m^2/(rad/m). The band 2 pi / lambda_max <= Omega <=
+2 pi / lambda_min is cut into ``n_components`` equal bands; each carries one cosine with a
+frequency drawn uniformly inside its band (so the profile does not repeat) and a uniform
+random phase, of amplitude sqrt(2 S(Omega_i) dOmega):
+
+    r(x) = w(x) sum_i a_i cos(Omega_i x + phi_i)
+
+r is the rail elevation, upward positive, in m. w(x) is a C1 ramp from 0 at ``x_start``
+to 1 at ``x_start + taper_m`` (a trimmed start sees no irregularity and no step).
+Everything is drawn from ``numpy.random.default_rng(seed)``: same seed, same profile.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .parameters import Irregularity
+
+__all__ = ["psd", "Components", "sample", "profile_function", "evaluate"]
+
+
+def psd(omega, ir: Irregularity):
+    """Eq 14: one-sided PSD of the rail elevation, m^2/(rad/m), at ``omega`` (rad/m)."""
+    omega = np.asarray(omega, dtype=float)
+    return (ir.psd_amplitude * ir.omega_c_rad_m ** 2
+            / ((omega ** 2 + ir.omega_r_rad_m ** 2) * (omega ** 2 + ir.omega_c_rad_m ** 2)))
+
+
+@dataclass(frozen=True)
+class Components:
+    """Harmonic components: spatial frequency (rad/m), amplitude (m), phase (rad)."""
+
+    omega: np.ndarray
+    amplitude: np.ndarray
+    phase: np.ndarray
+    band_width: float
+
+
+def sample(ir: Irregularity) -> Components:
+    """Draw the components of one profile (seeded by ``ir.seed``)."""
+    rng = np.random.default_rng(ir.seed)
+    lo = 2.0 * np.pi / ir.wavelength_max_m
+    hi = 2.0 * np.pi / ir.wavelength_min_m
+    n = ir.n_components
+    d_omega = (hi - lo) / n
+    omega = lo + (np.arange(n) + rng.uniform(size=n)) * d_omega
+    phase = rng.uniform(0.0, 2.0 * np.pi, size=n)
+    amplitude = np.sqrt(2.0 * psd(omega, ir) * d_omega)
+    return Components(omega, amplitude, phase, d_omega)
+
+
+def profile_function(ir: Irregularity, x_start: float) -> ca.Function:
+    """CasADi Function ``rail_irregularity(x) -> (r, dr/dx)`` in m and m/m.
+
+    Built once per profile; integrators evaluate it numerically (mapped over the magnet
+    positions of every step) or symbolically (the reference integrator).
+    """
+    x = ca.SX.sym("x")
+    if not ir.enabled:
+        return ca.Function("rail_irregularity", [x], [ca.SX(0), ca.SX(0)], ["x"], ["r", "drdx"])
+    c = sample(ir)
+    om = ca.DM(c.omega)
+    raw = ca.dot(ca.DM(c.amplitude), ca.cos(om * x + ca.DM(c.phase)))
+    if ir.taper_m > 0:
+        s = ca.fmin(ca.fmax((x - x_start) / ir.taper_m, 0.0), 1.0)
+        w = s * s * (3.0 - 2.0 * s)  # C1 smoothstep
+    else:
+        w = ca.if_else(x >= x_start, 1.0, 0.0)
+    r = w * raw
+    return ca.Function("rail_irregularity", [x], [r, ca.jacobian(r, x)], ["x"], ["r", "drdx"])
+
+
+def evaluate(fun: ca.Function, x) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluate a profile Function at an array of positions (any shape), m."""
+    x = np.asarray(x, dtype=float)
+    flat = x.reshape(1, -1)
+    r, drdx = fun.map(flat.shape[1])(flat)
+    return np.asarray(r).reshape(x.shape), np.asarray(drdx).reshape(x.shape)

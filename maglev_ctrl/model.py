@@ -1,0 +1,398 @@
+"""The one nonlinear model of vehicle, magnets, controller, guideway and aerodynamics (CasADi).
+
+Everything that integrates, linearises or studies the plant calls the CasADi functions built
+here; nothing else states the physics. See ``docs/model.md`` for the derivation and the sign
+conventions; equation numbers are the paper's.
+
+Coordinates and signs
+---------------------
+* ``u_b, theta_b`` levitation frame, ``u_v, theta_v`` car body: heave upward positive from the
+  static position, pitch nose-up positive (front rises), so a point at ``d`` ahead of the
+  midpoint rises by ``u + d theta``. ``d_k`` (> 0 ahead) are the magnet offsets.
+* girder deflection ``w`` downward positive (eq 1: the magnet force G_k pulls the rail down),
+  modal coordinates ``q_jn`` of eq 10 with mode shapes ``sin(n pi xi / L)`` in the span's
+  local coordinate ``xi`` (erratum 6).
+* rail irregularity ``r`` upward positive (rail elevation).
+* gap (magnet below the rail, EMS):  h_k = h0 - (u_b + d_k theta_b) + r(x_k) - w(x_k)
+  (errata 1-2; ``paper_literal``: h_k = h0 + (u_b + d_k theta_b) + r(x_k), eq 8 as printed).
+
+State of the model
+------------------
+* second-order DOFs ``q = [u_b, theta_b, u_v, theta_v, q_girder...]`` with constant diagonal
+  mass matrix ``M``; the girder DOFs are those of the spans in a *window* that moves with the
+  vehicle (the spans under the magnets); spans outside it carry no magnet and vibrate freely;
+* first-order states ``y = [gamma_1..K, z_1..K, x_delay...]``: flux gamma_k = i_k/h_k (eq 6),
+  flux-error integral z_k (eq 7), Pade states of the loop delay.
+
+The magnet positions, hence the mode-shape values at the magnets, and the irregularity under
+them are functions of time only; integrators pass them in (``Phi``, ``dPhi``, ``r``, ``rdot``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import control
+import numpy as np
+
+from . import aero as aero_mod
+from .errors import EquilibriumError
+from .parameters import Parameters
+
+__all__ = ["Layout", "Model", "CONTROL_INPUTS", "mode_shape_function", "kmh"]
+
+#: order of the entries of the run-time parameter vector ``p`` of every model function
+CONTROL_INPUTS = ("speed_m_s", "dt_s", "kp", "ki", "gap_gain", "gap_rate_gain", "aero_on", "tol")
+
+VEHICLE_DOFS = ("u_b", "theta_b", "u_v", "theta_v")
+
+
+def kmh(speed_kmh: float) -> float:
+    """km/h to m/s."""
+    return speed_kmh / 3.6
+
+
+def mode_shape_function(span_length: float, n_modes: int) -> ca.Function:
+    """``mode_shapes(xi) -> (phi[n], dphi_dx[n])``: sin(n pi xi/L) and its slope, zero off-span.
+
+    ``xi`` is the local coordinate of one span (0 at its left support); outside
+    ``0 <= xi < L`` both outputs are zero (the Heaviside window of eqs 1 and 12).
+    """
+    xi = ca.SX.sym("xi")
+    n = ca.DM(np.arange(1, n_modes + 1))
+    on = ca.logic_and(xi >= 0, xi < span_length)
+    phi = ca.if_else(on, ca.sin(n * math.pi * xi / span_length), 0)
+    dphi = ca.if_else(on, (n * math.pi / span_length) * ca.cos(n * math.pi * xi / span_length), 0)
+    return ca.Function("mode_shapes", [xi], [phi, dphi], ["xi"], ["phi", "dphi_dx"])
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Sizes and index ranges of the model's state vectors."""
+
+    n_magnets: int
+    n_modes: int
+    n_window: int
+    pade_order: int
+
+    @property
+    def n_girder(self) -> int:
+        return self.n_window * self.n_modes
+
+    @property
+    def n_second(self) -> int:
+        return 4 + self.n_girder
+
+    @property
+    def n_delay(self) -> int:
+        return self.n_magnets * self.pade_order
+
+    @property
+    def n_first(self) -> int:
+        return 2 * self.n_magnets + self.n_delay
+
+    def first_order_names(self) -> list[str]:
+        K = self.n_magnets
+        return ([f"gamma_{k + 1}" for k in range(K)] + [f"z_{k + 1}" for k in range(K)]
+                + [f"xdelay_{k + 1}_{j + 1}" for k in range(K) for j in range(self.pade_order)])
+
+
+class Model:
+    """CasADi functions of the plant for one parameter set.
+
+    Structural parameters (masses, stiffnesses, geometry, tables, delay) are constants of the
+    functions; the run-time vector ``p`` (:data:`CONTROL_INPUTS`: speed, step, gains, aero
+    switch, tolerance) is an input, so one build serves every speed and every gain.
+    """
+
+    def __init__(self, params: Parameters):
+        self.params = params
+        v, g, mg = params.vehicle, params.guideway, params.magnet
+        self.offsets = np.array(params.magnet_offsets_m)
+        extent = float(self.offsets.max() - self.offsets.min())
+        n_window = int(math.floor(extent / g.span_length_m)) + 2
+        c = params.controller
+        self.layout = Layout(v.n_magnets, g.modes_per_span, n_window,
+                             c.pade_order if c.loop_delay_s > 0 else 0)
+        self.table = aero_mod.load_table(params.aero.table)
+        self.G0 = params.magnet_force0_N
+        self.kappa0 = params.kappa0
+        self.gamma0 = params.gamma0
+        self.Gamma0 = 2.0 * self.kappa0  # eq 6
+        self.V0 = mg.coil_resistance_ohm * mg.nominal_current_A
+        l = v.length_m
+        self.mass_vehicle = np.array([
+            v.frame_mass_per_length_kg_m * l + v.n_magnets * v.magnet_mass_kg,
+            v.frame_mass_per_length_kg_m * l ** 3 / 12 + v.magnet_mass_kg * np.sum(self.offsets ** 2),
+            v.body_mass_per_length_kg_m * l,
+            v.body_mass_per_length_kg_m * l ** 3 / 12,
+        ])
+        self.weight_N = params.weight_per_length_N_m * l
+        L = g.span_length_m
+        n = np.arange(1, g.modes_per_span + 1)
+        self.modal_mass = g.mass_per_length_kg_m * L / 2.0
+        self.modal_damping = g.damping_Ns_m2 * L / 2.0
+        self.modal_stiffness = g.flexural_rigidity_Nm2 * (n * math.pi / L) ** 4 * L / 2.0
+        self.omega_modes = np.sqrt(self.modal_stiffness / self.modal_mass)  # rad/s
+        # Pade realisation of the loop delay (a control.StateSpace, one per magnet)
+        if self.layout.pade_order:
+            num, den = control.pade(c.loop_delay_s, c.pade_order)
+            ss = control.tf2ss(control.tf(num, den))
+            self.delay_ss = (np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C), np.asarray(ss.D))
+        else:
+            self.delay_ss = None
+        self.mode_shapes = mode_shape_function(L, g.modes_per_span)
+
+    # ---------------------------------------------------------------------------------------
+    def mass_diagonal(self, n_spans: int | None = None) -> np.ndarray:
+        """Diagonal of M for ``q`` (kg, kg m^2, then modal masses m L/2) for ``n_spans`` spans
+        (default: the window)."""
+        n = self.layout.n_window if n_spans is None else n_spans
+        return np.concatenate([self.mass_vehicle, np.full(n * self.layout.n_modes, self.modal_mass)])
+
+    def p_vector(self, speed_kmh: float, aero_on: bool | None = None, dt: float | None = None,
+                 gains: dict | None = None) -> np.ndarray:
+        """The run-time vector ``p`` (see :data:`CONTROL_INPUTS`) from the parameters."""
+        c, s = self.params.controller, self.params.simulation
+        gains = dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain,
+                     **(gains or {}))
+        on = self.params.aero.enabled if aero_on is None else aero_on
+        return np.array([kmh(speed_kmh), s.dt_s if dt is None else dt, gains["kp"], gains["ki"],
+                         gains["gap_gain"], gains["gap_rate_gain"], 1.0 if on else 0.0,
+                         s.unbalanced_tol])
+
+    # ---------------------------------------------------------------------------------------
+    @cached_property
+    def core(self) -> ca.Function:
+        """The plant: forces on the vehicle DOFs, first-order rates, and magnet quantities.
+
+        ``core(qv[4], vv[4], y, w[K], wdot[K], r[K], rdot[K], p) ->
+        (Fv[4], ydot, G[K], h[K], V[K], i[K])``
+
+        * ``Fv``: right-hand side of ``M_v qv'' = Fv`` (eqs 3-4 with errata 3-5): suspension,
+          magnet forces, weight, aerodynamic loads; N and N m.
+        * ``ydot``: eq 6 (flux), eq 7 (integral of the flux error), Pade delay states.
+        * ``G`` magnet forces (eq 5, N, up on the frame, down on the rail), ``h`` gaps (m),
+          ``V`` coil voltages after the delay (V), ``i = gamma h`` currents (A).
+
+        ``w, wdot``: girder deflection under the magnets, downward positive, and its total
+        time derivative; ``r, rdot``: rail irregularity under the magnets and its total time
+        derivative (both m, m/s).
+        """
+        P = self.params
+        K, lay = self.layout.n_magnets, self.layout
+        v = P.vehicle
+        literal = P.simulation.paper_literal
+        qv, vv = ca.SX.sym("qv", 4), ca.SX.sym("vv", 4)
+        y = ca.SX.sym("y", lay.n_first)
+        w, wdot = ca.SX.sym("w", K), ca.SX.sym("wdot", K)
+        r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
+        p = ca.SX.sym("p", len(CONTROL_INPUTS))
+        speed, kp, ki, gh, gd, aero_on = p[0], p[2], p[3], p[4], p[5], p[6]
+        u_b, th_b, u_v, th_v = qv[0], qv[1], qv[2], qv[3]
+        du_b, dth_b, du_v, dth_v = vv[0], vv[1], vv[2], vv[3]
+        d = ca.DM(self.offsets)
+        gamma, z = y[:K], y[K:2 * K]
+        h0 = P.magnet.nominal_gap_m
+
+        # gap, eq 8 with errata 1-2 (physics-notes s.2)
+        rise = u_b + d * th_b
+        drise = du_b + d * dth_b
+        if literal:
+            h = h0 + rise + r
+            dh = drise + rdot
+        else:
+            h = h0 - rise + r - w
+            dh = -drise + rdot - wdot
+        # magnet force, eq 5: G = kappa0 (i/h)^2 = kappa0 gamma^2
+        G = self.kappa0 * gamma ** 2
+        # controller, eq 7 + gap-dependent flux reference (physics-notes s.3)
+        gamma_ref = self.gamma0 + gh * (h - h0) + gd * dh
+        e = gamma_ref - gamma
+        v_cmd = self.V0 + kp * e + ki * z
+        ydot_delay = []
+        if self.delay_ss is not None:
+            A, B, C, D = (ca.DM(m) for m in self.delay_ss)
+            xd = ca.reshape(y[2 * K:], lay.pade_order, K)
+            volt = []
+            for k in range(K):
+                ydot_delay.append(A @ xd[:, k] + B * v_cmd[k])
+                volt.append(C @ xd[:, k] + D * v_cmd[k])
+            V = ca.vertcat(*volt)
+        else:
+            V = v_cmd
+        # flux circuit, eq 6: Gamma0 d(i/h)/dt + R0 i = V,  i = gamma h
+        current = gamma * h
+        dgamma = (V - P.magnet.coil_resistance_ohm * current) / self.Gamma0
+        # aerodynamics, eq 13 (erratum 5: on the car body unless applied_to = 'frame')
+        on_frame = literal or P.aero.applied_to == "frame"
+        th_aero, du_aero = (th_b, du_b) if on_frame else (th_v, du_v)
+        alpha = th_aero
+        if P.aero.heave_induced_angle:
+            alpha = alpha - du_aero / ca.fmax(speed, 1e-3)
+        lift, moment = aero_mod.loads(P.aero, self.table, speed, alpha, aero_on)
+        # vehicle, eqs 3-4 with total quantities (errata 3-4)
+        l = v.length_m
+        kh, ch = v.suspension_stiffness_N_m2 * l, v.suspension_damping_Ns_m2 * l
+        kt, ct = v.suspension_stiffness_N_m2 * l ** 3 / 12, v.suspension_damping_Ns_m2 * l ** 3 / 12
+        f_heave = -ch * (du_b - du_v) - kh * (u_b - u_v)
+        f_pitch = -ct * (dth_b - dth_v) - kt * (th_b - th_v)
+        Fv = ca.vertcat(
+            f_heave + ca.sum1(G) - self.weight_N + (lift if on_frame else 0),
+            f_pitch + ca.dot(d, G) + (moment if on_frame else 0),
+            -f_heave + (0 if on_frame else lift),
+            -f_pitch + (0 if on_frame else moment),
+        )
+        ydot = ca.vertcat(dgamma, e, *ydot_delay)
+        return ca.Function("core", [qv, vv, y, w, wdot, r, rdot, p], [Fv, ydot, G, h, V, current],
+                           ["qv", "vv", "y", "w", "wdot", "r", "rdot", "p"],
+                           ["Fv", "ydot", "G", "h", "V", "i"])
+
+    @cached_property
+    def girder(self) -> ca.Function:
+        """Modal girder equations of the spans in the window (see :meth:`girder_function`)."""
+        return self.girder_function(self.layout.n_window)
+
+    @cached_property
+    def plant(self) -> ca.Function:
+        """The coupled plant on the window of spans (see :meth:`plant_function`)."""
+        return self.plant_function(self.layout.n_window)
+
+    @cached_property
+    def plant_all_spans(self) -> ca.Function:
+        """The coupled plant with every span of the guideway (the reference integrator's)."""
+        return self.plant_function(self.params.guideway.n_spans)
+
+    def girder_function(self, n_spans: int, n_loads: int | None = None) -> ca.Function:
+        """Modal girder equations (eqs 10-12) of ``n_spans`` spans under ``n_loads`` point
+        loads (default: the K magnets).
+
+        ``girder(qg, vg, G[K], Phi[K x ng], dPhi[K x ng], p) -> (Fg[ng], w[K], wdot[K])``
+
+        ``Fg`` is the right-hand side of ``(m L/2) qg'' = Fg = Phi^T G - (c L/2) qg' -
+        (EI (n pi/L)^4 L/2) qg`` (eq 11 times L/2); ``w = Phi qg`` the deflection under the
+        magnets (down positive) and ``wdot = Phi qg' + v dPhi qg`` its total rate; ``w`` and
+        ``wdot`` do not depend on ``G``.
+        ``Phi[k, j n]`` is the n-th mode shape of window span j at magnet k (zero when the
+        magnet is not on that span or the span is rigid), ``dPhi`` its slope d/dx.
+        """
+        K = self.layout.n_magnets if n_loads is None else n_loads
+        ng = n_spans * self.layout.n_modes
+        qg, vg = ca.SX.sym("qg", ng), ca.SX.sym("vg", ng)
+        G = ca.SX.sym("G", K)
+        Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
+        p = ca.SX.sym("p", len(CONTROL_INPUTS))
+        kn = ca.DM(np.tile(self.modal_stiffness, n_spans))
+        Fg = Phi.T @ G - self.modal_damping * vg - kn * qg
+        w = Phi @ qg
+        wdot = Phi @ vg + p[0] * (dPhi @ qg)
+        return ca.Function("girder", [qg, vg, G, Phi, dPhi, p], [Fg, w, wdot],
+                           ["qg", "vg", "G", "Phi", "dPhi", "p"], ["Fg", "w", "wdot"])
+
+    def plant_function(self, n_spans: int) -> ca.Function:
+        """Coupled vehicle + ``n_spans`` girders: ``M q'' = F``, ``y' = g``.
+
+        ``plant(q, v, y, Phi, dPhi, r, rdot, p) -> (F[n2], ydot, G, h, V, i)``: the one
+        right-hand side every integrator and the linearisation use.
+        """
+        lay = self.layout
+        K, ng = lay.n_magnets, n_spans * lay.n_modes
+        q, v = ca.SX.sym("q", 4 + ng), ca.SX.sym("v", 4 + ng)
+        y = ca.SX.sym("y", lay.n_first)
+        girder = self.girder_function(n_spans)
+        Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
+        r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
+        p = ca.SX.sym("p", len(CONTROL_INPUTS))
+        _, w, wdot = girder(q[4:], v[4:], ca.SX.zeros(K), Phi, dPhi, p)
+        Fv, ydot, G, h, V, i = self.core(q[:4], v[:4], y, w, wdot, r, rdot, p)
+        Fg, _, _ = girder(q[4:], v[4:], G, Phi, dPhi, p)
+        F = ca.vertcat(Fv, Fg)
+        return ca.Function("plant", [q, v, y, Phi, dPhi, r, rdot, p], [F, ydot, G, h, V, i],
+                           ["q", "v", "y", "Phi", "dPhi", "r", "rdot", "p"],
+                           ["F", "ydot", "G", "h", "V", "i"])
+
+    # ---------------------------------------------------------------------------------------
+    def residual_scales(self, p: ca.SX) -> tuple:
+        """Row scales that make the collocation residual dimensionless (docs/model.md).
+
+        Force rows / G0, moment rows / (G0 l/2), girder rows / G0; first-order rows are
+        rates: times (gamma_N dt) they are the state error of one step, divided by gamma0
+        (flux), V0/(Ki + R0 h0 / 1 s) (integral) and V0 (delay states).
+        """
+        lay = self.layout
+        half = self.params.vehicle.length_m / 2
+        mech = np.concatenate([[1 / self.G0, 1 / (self.G0 * half), 1 / self.G0,
+                                1 / (self.G0 * half)], np.full(lay.n_girder, 1 / self.G0)])
+        K = lay.n_magnets
+        ki = p[3]
+        R0h0 = self.V0 / self.gamma0
+        first = ca.vertcat(ca.DM.ones(K) / self.gamma0, ca.DM.ones(K) * (ki + R0h0) / self.V0,
+                           ca.DM.ones(lay.n_delay) / self.V0)
+        return ca.DM(mech), first
+
+    # ---------------------------------------------------------------------------------------
+    def initial_guess(self) -> dict:
+        """The aero-off equilibrium: everything at rest, gamma = gamma0, z = 0 (exact)."""
+        lay = self.layout
+        y = np.zeros(lay.n_first)
+        y[:lay.n_magnets] = self.gamma0
+        if self.delay_ss is not None:
+            A, B, _, _ = self.delay_ss
+            xd = -np.linalg.solve(A, B[:, 0] * self.V0)
+            y[2 * lay.n_magnets:] = np.tile(xd, lay.n_magnets)
+        return dict(qv=np.zeros(4), y=y)
+
+    @cached_property
+    def _equilibrium_solver(self) -> ca.Function:
+        lay = self.layout
+        K = lay.n_magnets
+        x = ca.SX.sym("x", 4 + lay.n_first)
+        p = ca.SX.sym("p", len(CONTROL_INPUTS))
+        zero = ca.DM.zeros(K)
+        Fv, ydot, *_ = self.core(x[:4], ca.DM.zeros(4), x[4:], zero, zero, zero, zero, p)
+        _, first = self.residual_scales(p)
+        res = ca.vertcat(Fv / self.G0, ydot * first * 1e-3)
+        rf = ca.Function("eq_res", [x, p], [res])
+        return ca.rootfinder("equilibrium", "newton", rf,
+                             {"abstol": 1e-13, "max_iter": 50, "error_on_fail": False})
+
+    def equilibrium(self, p: np.ndarray) -> dict:
+        """Static equilibrium on a rigid rail at the run's speed (trimmed start, item 4).
+
+        Solves ``Fv = 0, ydot = 0`` with the vehicle at rest, gaps free, including the steady
+        aerodynamic lift and moment at ``p``'s speed. Returns ``qv``, ``y``, and the magnet
+        quantities ``G, h, V, i``. Raises EquilibriumError when none exists: the paper's
+        flux-only law (g_h = 0) holds every flux at gamma0, so it cannot carry a steady
+        aerodynamic load and its gap is indeterminate (physics-notes s.3).
+        """
+        p = np.asarray(p, dtype=float)
+        guess = self.initial_guess()
+        K = self.layout.n_magnets
+        zero = np.zeros(K)
+        if p[4] == 0.0:
+            qv, y = guess["qv"], guess["y"]
+            Fv, ydot, *_ = (np.asarray(a).ravel() for a in
+                            self.core(qv, np.zeros(4), y, zero, zero, zero, zero, p))
+            if np.max(np.abs(Fv)) > 1e-9 * self.weight_N:
+                raise EquilibriumError(
+                    "no static equilibrium: with controller.gap_gain = 0 (the paper's flux-only "
+                    "law) every flux is held at gamma0, so the magnets cannot carry the steady "
+                    f"aerodynamic load ({Fv[0]:.4g} N, {Fv[1]:.4g} N m unbalanced); run with "
+                    "aero off or gap feedback")
+        else:
+            x0 = np.concatenate([guess["qv"], guess["y"]])
+            x = np.asarray(self._equilibrium_solver(x0, p)).ravel()
+            qv, y = x[:4], x[4:]
+        Fv, ydot, G, h, V, i = (np.asarray(a).ravel() for a in
+                                self.core(qv, np.zeros(4), y, zero, zero, zero, zero, p))
+        bad = (np.max(np.abs(Fv)) > 1e-9 * self.weight_N
+               or np.max(np.abs(ydot[:K])) > 1e-9 * self.gamma0 or np.any(h <= 0))
+        if bad or not np.all(np.isfinite(y)):
+            raise EquilibriumError(
+                f"no static equilibrium found at {p[0] * 3.6:g} km/h (unbalanced heave force "
+                f"{Fv[0]:.3g} N, smallest gap {np.min(h):.4g} m): the steady aerodynamic load "
+                "may exceed what the magnets can carry")
+        return dict(qv=qv, y=y, G=G, h=h, V=V, i=i)

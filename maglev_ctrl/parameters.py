@@ -1,0 +1,432 @@
+"""Parameters as validated data: SI units, paper symbols, TOML load and dump.
+
+Every quantity the model uses lives here, in one of seven frozen sections
+(:class:`Guideway`, :class:`Vehicle`, :class:`Magnet`, :class:`Controller`, :class:`Aero`,
+:class:`Irregularity`, :class:`Simulation`) collected in :class:`Parameters`. Each field
+carries its unit, the paper's symbol and its allowed range in ``dataclasses.field``
+metadata; :meth:`Parameters.validate` checks them all and raises
+:class:`~maglev_ctrl.errors.ParameterError` with one line naming the field, the value and the
+range.
+
+The ``paper`` preset (:func:`paper`) holds Tables 1-3 of the source paper with the unit
+errata of ``physics-notes`` section 1 applied (listed in :data:`PAPER_ERRATA`), plus
+documented defaults for every quantity the paper does not give (:data:`NOT_IN_PAPER`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ParameterError
+
+__all__ = [
+    "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation",
+    "Parameters", "paper", "load", "loads", "dumps", "PRESETS", "PAPER_ERRATA", "NOT_IN_PAPER",
+]
+
+
+def _f(default, unit: str, symbol: str, doc: str, lo=None, hi=None, lo_open=False, hi_open=False,
+       choices=None):
+    """A documented field: unit, paper symbol, meaning and allowed range."""
+    return field(default=default, metadata=dict(unit=unit, symbol=symbol, doc=doc, lo=lo, hi=hi,
+                                                lo_open=lo_open, hi_open=hi_open, choices=choices))
+
+
+@dataclass(frozen=True)
+class Guideway:
+    """Series of identical simply supported girders (paper Table 1, eqs 1-2, 10-12)."""
+
+    model: str = _f("modal", "-", "-", "'modal': N simple spans in modal coordinates; "
+                    "'rigid': no girder deflection", choices=("modal", "rigid"))
+    n_spans: int = _f(12, "-", "N", "number of spans (the paper runs 12 spans, 300 m)", 1, 1000)
+    span_length_m: float = _f(25.0, "m", "L", "span length (Table 1)", 0.0, None, lo_open=True)
+    flexural_rigidity_Nm2: float = _f(2.5e10, "N m^2", "EI", "flexural rigidity (Table 1 prints "
+                                      "2.5e7 kN m^2)", 0.0, None, lo_open=True)
+    mass_per_length_kg_m: float = _f(3760.0, "kg/m", "m", "girder mass per unit length (Table 1: "
+                                     "3.76 t/m)", 0.0, None, lo_open=True)
+    damping_Ns_m2: float = _f(15.4e3, "N s/m^2", "c", "girder damping per unit length (Table 1: "
+                              "15.4 kN s/m/m)", 0.0, None)
+    modes_per_span: int = _f(3, "-", "n", "assumed modes sin(n pi x/L) per span, eq 10 "
+                             "(not in the paper)", 1, 20)
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Rigid levitation frame + rigid car body, both in heave and pitch (Table 2, eqs 3-4)."""
+
+    length_m: float = _f(25.0, "m", "l", "car (and levitation frame) length (Table 2)", 0.0, None,
+                         lo_open=True)
+    n_magnets: int = _f(8, "-", "K", "number of magnets (magnetic wheels) (Table 2)", 1, 64)
+    frame_mass_per_length_kg_m: float = _f(1200.0, "kg/m", "m_b", "levitation-frame mass per "
+                                           "unit length (Table 2)", 0.0, None, lo_open=True)
+    body_mass_per_length_kg_m: float = _f(600.0, "kg/m", "m_v", "car-body mass per unit length "
+                                          "(Table 2)", 0.0, None, lo_open=True)
+    magnet_mass_kg: float = _f(200.0, "kg", "m_w", "lumped mass of one magnet (Table 2)", 0.0, None)
+    suspension_damping_Ns_m2: float = _f(4.1e3, "N s/m^2", "c_v", "secondary damping per metre "
+                                         "of car length (Table 2 prints N s/m; eq 3 multiplies "
+                                         "by l)", 0.0, None)
+    suspension_stiffness_N_m2: float = _f(7.5e3, "N/m^2", "k_v", "secondary stiffness per metre "
+                                          "of car length (Table 2 prints N/m)", 0.0, None,
+                                          lo_open=True)
+    magnet_spacing_m: float = _f(3.125, "m", "d", "distance between neighbouring magnets "
+                                 "(not in the paper; default l/K)", 0.0, None, lo_open=True)
+    gravity_m_s2: float = _f(9.81, "m/s^2", "g", "gravitational acceleration", 0.0, None,
+                             lo_open=True)
+
+
+@dataclass(frozen=True)
+class Magnet:
+    """Magnet flux circuit (eqs 5-6, Table 2 with units corrected, Table 3 gap)."""
+
+    nominal_current_A: float = _f(25.0, "A", "i0", "nominal coil current (Table 2 prints "
+                                  "'i0 (Ohm) = 25': units swapped)", 0.0, None, lo_open=True)
+    coil_resistance_ohm: float = _f(1.0, "Ohm", "R0", "coil resistance (Table 2 prints "
+                                    "'R0 (A) = 1.0': units swapped)", 0.0, None, lo_open=True)
+    nominal_gap_m: float = _f(0.030, "m", "h0", "nominal (static) levitation gap (Table 3)", 0.0,
+                              1.0, lo_open=True)
+    contact_gap_m: float = _f(0.001, "m", "h_min", "a gap at or below this is magnet-rail "
+                              "contact and stops a run (not in the paper)", 0.0, None)
+
+
+@dataclass(frozen=True)
+class Controller:
+    """On-board controller, eq 7 with the gap-dependent flux reference of physics-notes s.3.
+
+    V_k = V0 + Kp e_k + Ki int(e_k) dt,   e_k = gamma_ref,k - gamma_k,
+    gamma_ref,k = gamma0 + g_h (h_k - h0) + g_d dh_k/dt,   V0 = R0 i0.
+    g_h = g_d = 0 is the paper's law. The command passes through a loop delay modelled as a
+    Pade approximant of order ``pade_order`` (0 s delay: no delay states).
+
+    The default gains are hand-checked stabilising values (closed-loop eigenvalues of the
+    linearised standstill plant, verified by nonlinear runs 100-700 km/h) pending the
+    Ziegler-Nichols tuner; g_h, g_d place a rigid-heave levitation mode at 3 Hz, damping 0.7.
+    """
+
+    kp: float = _f(71.2, "V m/A", "K_p", "proportional gain on the flux error (Table 3: 0.043 "
+                   "for the paper's law)", 0.0, None)
+    ki: float = _f(1.31e4, "V m/(A s)", "K_i", "integral gain on the flux error (Table 3: 0.34)",
+                   0.0, None)
+    gap_gain: float = _f(1.51e4, "A/m per m", "g_h", "flux reference per metre of gap error "
+                         "(0: the paper's law)", 0.0, None)
+    gap_rate_gain: float = _f(1.12e3, "A s/m per m", "g_d", "flux reference per m/s of gap "
+                              "rate (0: the paper's law)", 0.0, None)
+    loop_delay_s: float = _f(0.002, "s", "tau", "sensor-to-actuator loop delay (the paper "
+                             "neglects it, assumption 4)", 0.0, 0.1)
+    pade_order: int = _f(1, "-", "-", "order of the Pade approximant of the loop delay", 1, 8)
+
+
+@dataclass(frozen=True)
+class Aero:
+    """Quasi-steady aerodynamic lift and pitching moment, eq 13."""
+
+    enabled: bool = _f(True, "-", "-", "apply aerodynamic lift and pitching moment")
+    scale: float = _f(1.0, "-", "-", "factor on both coefficient tables", 0.0, 1.0e3)
+    table: str = _f("", "-", "C_y(alpha), C_M(alpha)", "CSV file with columns alpha_deg, C_y, "
+                    "C_M (alpha strictly increasing); empty: the shipped illustrative table")
+    air_density_kg_m3: float = _f(1.225, "kg/m^3", "rho", "air density (not in the paper)", 0.0,
+                                  None, lo_open=True)
+    frontal_area_m2: float = _f(12.0, "m^2", "S", "frontal (reference) area (not in the paper)",
+                                0.0, None, lo_open=True)
+    reference_height_m: float = _f(4.0, "m", "h_v", "reference length of the pitching moment "
+                                   "(not in the paper)", 0.0, None, lo_open=True)
+    applied_to: str = _f("car_body", "-", "-", "body the loads act on: 'car_body' (physical) or "
+                         "'frame' (eq 3 as printed)", choices=("car_body", "frame"))
+    heave_induced_angle: bool = _f(False, "-", "-", "add -du/dt / v of the loaded body to the "
+                                   "angle of attack")
+
+
+@dataclass(frozen=True)
+class Irregularity:
+    """Vertical rail irregularity sampled from the PSD of eq 14 (spectral representation)."""
+
+    enabled: bool = _f(True, "-", "-", "apply the rail irregularity")
+    seed: int = _f(1, "-", "-", "random seed of the phases and frequencies", 0, 2**32 - 1)
+    psd_amplitude: float = _f(1.5e-7, "m^2 rad/m (printed m)", "A_v", "PSD level, eq 14", 0.0,
+                              None)
+    omega_r_rad_m: float = _f(2.06e-6, "rad/m", "Omega_r", "PSD corner, eq 14", 0.0, None,
+                              lo_open=True)
+    omega_c_rad_m: float = _f(0.825, "rad/m", "Omega_c", "PSD corner, eq 14", 0.0, None,
+                              lo_open=True)
+    wavelength_min_m: float = _f(1.0, "m", "-", "shortest sampled wavelength (not in the paper)",
+                                 0.0, None, lo_open=True)
+    wavelength_max_m: float = _f(80.0, "m", "-", "longest sampled wavelength (not in the paper)",
+                                 0.0, None, lo_open=True)
+    n_components: int = _f(400, "-", "-", "number of harmonic components", 1, 100000)
+    taper_m: float = _f(10.0, "m", "-", "length over which the profile ramps in from zero at "
+                        "the front magnet's start position (trimmed start)", 0.0, None)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """Run set-up and the Newmark-consistent collocation (paper: dt = 1 ms, tol 1e-3)."""
+
+    speed_kmh: float = _f(300.0, "km/h", "v", "constant vehicle speed", 0.0, 2000.0, lo_open=True)
+    dt_s: float = _f(1e-3, "s", "Delta t", "time step (the paper uses 1 ms)", 0.0, 0.1,
+                     lo_open=True)
+    newmark_beta: float = _f(0.25, "-", "beta", "Newmark beta (1/4: average acceleration)", 0.0,
+                             0.5, lo_open=True)
+    newmark_gamma: float = _f(0.5, "-", "gamma", "Newmark gamma; the first-order states use "
+                              "the same weight (trapezoidal rule for 1/2)", 0.5, 1.0)
+    unbalanced_tol: float = _f(1e-6, "-", "-", "Newton stops when the RMS of the scaled "
+                               "residual (unbalanced forces / G0, see docs/model.md) is below "
+                               "this (the paper: 1e-3)", 0.0, 1.0, lo_open=True)
+    max_newton_iter: int = _f(8, "-", "-", "Newton iterations per step at most", 1, 50)
+    approach_m: float = _f(25.0, "m", "-", "rigid approach ahead of span 1: distance from the "
+                           "front magnet to span 1 at t = 0", 0.0, None)
+    departure_m: float = _f(0.0, "m", "-", "rigid run-out after the rear magnet leaves the "
+                            "last span", 0.0, None)
+    paper_literal: bool = _f(False, "-", "-", "reproduce the printed equations (eq 8 gap sign, "
+                             "no girder deflection in the gap); for comparison only")
+
+
+SECTIONS = {"guideway": Guideway, "vehicle": Vehicle, "magnet": Magnet, "controller": Controller,
+            "aero": Aero, "irregularity": Irregularity, "simulation": Simulation}
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """All parameters of one model, in SI units (speed in km/h as the paper states it)."""
+
+    guideway: Guideway = field(default_factory=Guideway)
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    magnet: Magnet = field(default_factory=Magnet)
+    controller: Controller = field(default_factory=Controller)
+    aero: Aero = field(default_factory=Aero)
+    irregularity: Irregularity = field(default_factory=Irregularity)
+    simulation: Simulation = field(default_factory=Simulation)
+
+    def __post_init__(self):
+        self.validate()
+
+    # ---- derived quantities (physics-notes s.1) -------------------------------------------
+    @property
+    def weight_per_length_N_m(self) -> float:
+        """f0 = (m_v + m_b + K m_w / l) g, N/m (eq 3)."""
+        v = self.vehicle
+        return (v.body_mass_per_length_kg_m + v.frame_mass_per_length_kg_m
+                + v.n_magnets * v.magnet_mass_kg / v.length_m) * v.gravity_m_s2
+
+    @property
+    def magnet_force0_N(self) -> float:
+        """G0 = f0 l / K, the static force of one magnet, N (eq 5)."""
+        return self.weight_per_length_N_m * self.vehicle.length_m / self.vehicle.n_magnets
+
+    @property
+    def kappa0(self) -> float:
+        """kappa0 = f0 l (h0/i0)^2 / K, N m^2/A^2 (eq 5)."""
+        return self.magnet_force0_N * (self.magnet.nominal_gap_m / self.magnet.nominal_current_A) ** 2
+
+    @property
+    def gamma0(self) -> float:
+        """gamma0 = i0 / h0, A/m (eq 7)."""
+        return self.magnet.nominal_current_A / self.magnet.nominal_gap_m
+
+    @property
+    def magnet_offsets_m(self) -> tuple[float, ...]:
+        """d_k, distance of magnet k ahead of the frame midpoint (front first), m."""
+        v = self.vehicle
+        return tuple(((v.n_magnets - 1) / 2.0 - k) * v.magnet_spacing_m for k in range(v.n_magnets))
+
+    def replace(self, **sections) -> "Parameters":
+        """Copy with whole sections or dotted fields replaced: ``p.replace(**{'aero.scale': 2})``."""
+        new = {name: getattr(self, name) for name in SECTIONS}
+        for key, value in sections.items():
+            if "." in key:
+                sec, fld = key.split(".", 1)
+                if sec not in SECTIONS or fld not in {f.name for f in dataclasses.fields(SECTIONS[sec])}:
+                    raise ParameterError(f"unknown parameter '{key}'")
+                new[sec] = dataclasses.replace(new[sec], **{fld: value})
+            else:
+                new[key] = value
+        return Parameters(**new)
+
+    # ---- validation ----------------------------------------------------------------------
+    def validate(self) -> None:
+        """Check every field's type and range and the cross-field constraints."""
+        for sec_name, cls in SECTIONS.items():
+            sec = getattr(self, sec_name)
+            if not isinstance(sec, cls):
+                raise ParameterError(f"section '{sec_name}' must be a {cls.__name__}")
+            for f in dataclasses.fields(cls):
+                _check_field(f"{sec_name}.{f.name}", f, getattr(sec, f.name))
+        v = self.vehicle
+        extent = (v.n_magnets - 1) * v.magnet_spacing_m
+        if extent > v.length_m:
+            raise ParameterError(
+                f"vehicle.magnet_spacing_m = {v.magnet_spacing_m:g} puts the magnets over "
+                f"{extent:g} m: (K-1) d must be <= vehicle.length_m = {v.length_m:g} m")
+        ir = self.irregularity
+        if ir.wavelength_min_m >= ir.wavelength_max_m:
+            raise ParameterError(
+                f"irregularity.wavelength_min_m = {ir.wavelength_min_m:g} must be < "
+                f"irregularity.wavelength_max_m = {ir.wavelength_max_m:g}")
+        c = self.controller
+        if self.simulation.paper_literal and (c.gap_gain != 0 or c.gap_rate_gain != 0):
+            raise ParameterError(
+                "simulation.paper_literal = true needs controller.gap_gain = 0 and "
+                "controller.gap_rate_gain = 0 (the printed law has no gap feedback)")
+
+
+def _check_field(name: str, f: dataclasses.Field, value: Any) -> None:
+    md = f.metadata
+    want = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str,
+                                                      "bool": bool}[f.type]
+    if want is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif want is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, want)
+    if not ok:
+        raise ParameterError(f"{name} = {value!r} has the wrong type: expected {want.__name__}")
+    if md.get("choices") and value not in md["choices"]:
+        raise ParameterError(f"{name} = {value!r} is not allowed: choose one of "
+                             + ", ".join(repr(c) for c in md["choices"]))
+    if want in (int, float):
+        if not math.isfinite(value):
+            raise ParameterError(f"{name} = {value!r} must be a finite number")
+        lo, hi = md.get("lo"), md.get("hi")
+        bad = ((lo is not None and (value <= lo if md["lo_open"] else value < lo))
+               or (hi is not None and (value >= hi if md["hi_open"] else value > hi)))
+        if bad:
+            raise ParameterError(f"{name} = {value!r} is out of range: allowed {_range_text(md)}"
+                                 f" ({md['unit']})")
+
+
+def _range_text(md) -> str:
+    lo, hi = md.get("lo"), md.get("hi")
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>' if md['lo_open'] else '>='} {lo:g}")
+    if hi is not None:
+        parts.append(f"{'<' if md['hi_open'] else '<='} {hi:g}")
+    return " and ".join(parts) if parts else "any value"
+
+
+# ---- presets ---------------------------------------------------------------------------------
+
+PAPER_ERRATA = (
+    "Table 1 EI '2.5e7 kN m^2' read as 2.5e10 N m^2; m '3.76 t/m' as 3760 kg/m; "
+    "c '15.4 kN s/m/m' as 15.4e3 N s/m^2 (check: f1 = (pi/2L^2) sqrt(EI/m) = 6.48 Hz, Table 1 "
+    "says 6.5 Hz).",
+    "Table 2 'i0 (Ohm) = 25, R0 (A) = 1.0': units swapped; i0 = 25 A, R0 = 1.0 Ohm.",
+    "Table 2 c_v, k_v are per metre of car length (eq 3 multiplies them by l).",
+    "Eq 8 gap sign: the gap closes when the frame rises, h_k = h0 - (u_b + d_k theta_b) + rail "
+    "elevation (paper_literal restores the printed sign).",
+    "Eq 8 omits the girder deflection from the gap; it is included (rail elevation = "
+    "irregularity - deflection).",
+    "Eqs 3-4/9 swap theta_v and theta_b and eq 9 drops M_z; the frame equation uses theta_b'' "
+    "and M_z is kept.",
+    "Pitch inertias use total quantities: I_b = m_b l^3/12 + sum m_w d_k^2, I_v = m_v l^3/12, "
+    "pitch stiffness and damping k_v l^3/12, c_v l^3/12.",
+    "Aerodynamic loads act on the car body (eq 3 applies them to the frame; aero.applied_to).",
+    "Eq 12 mode shapes are written in each span's local coordinate, sin(n pi (x_k - (j-1)L)/L).",
+    "Eq 7 carries the nominal voltage V0 = R0 i0 as a feed-forward; the paper's form without "
+    "V0 is the same law with the integrator started at V0/Ki.",
+)
+
+NOT_IN_PAPER = (
+    "air density 1.225 kg/m^3, frontal area 12 m^2, reference height 4 m",
+    "aerodynamic coefficient tables: an illustrative table ships (the paper's Fig. 3 data is "
+    "not available)",
+    "3 modes per span, magnet spacing l/K = 3.125 m",
+    "irregularity wavelengths 1-80 m, 400 components, 10 m taper-in",
+    "loop delay 2 ms (first-order Pade), controller gap feedback g_h, g_d (physics-notes s.3)",
+    "contact gap 1 mm, 25 m rigid approach",
+)
+
+
+def paper() -> Parameters:
+    """Tables 1-3 of the paper with the errata in :data:`PAPER_ERRATA`; defaults elsewhere."""
+    return Parameters()
+
+
+PRESETS = {"paper": paper}
+
+
+# ---- TOML ------------------------------------------------------------------------------------
+
+def loads(text: str, base_dir: Path | None = None, source: str = "<string>") -> Parameters:
+    """Parameters from TOML text; missing keys take the ``paper`` preset's values.
+
+    Unknown sections or keys are rejected. A relative ``aero.table`` path is taken relative
+    to ``base_dir``.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{source}: not valid TOML: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - e.g. a NUL byte: still the user's file
+        raise ParameterError(f"{source}: cannot parse: {exc}") from None
+    return from_dict(data, base_dir=base_dir)
+
+
+def from_dict(data: dict, base_dir: Path | None = None) -> Parameters:
+    """Parameters from nested ``{section: {key: value}}`` data (see :func:`loads`)."""
+    sections = {}
+    for sec_name, content in data.items():
+        if sec_name not in SECTIONS:
+            raise ParameterError(f"unknown section '{sec_name}': allowed "
+                                 + ", ".join(SECTIONS))
+        if not isinstance(content, dict):
+            raise ParameterError(f"'{sec_name}' must be a table ([{sec_name}])")
+        cls = SECTIONS[sec_name]
+        names = {f.name for f in dataclasses.fields(cls)}
+        for key in content:
+            if key not in names:
+                raise ParameterError(f"unknown key '{sec_name}.{key}': allowed "
+                                     + ", ".join(sorted(names)))
+        values = dict(content)
+        if sec_name == "aero" and isinstance(values.get("table"), str) and values["table"]:
+            path = Path(values["table"])
+            if not path.is_absolute() and base_dir is not None:
+                values["table"] = str((base_dir / path).resolve())
+        # type errors are reported by validate() with the field name
+        obj = object.__new__(cls)
+        defaults = cls()
+        for f in dataclasses.fields(cls):
+            object.__setattr__(obj, f.name, values.get(f.name, getattr(defaults, f.name)))
+        sections[sec_name] = obj
+    return Parameters(**sections)
+
+
+def load(path: str | Path) -> Parameters:
+    """Parameters from a TOML file (see :func:`loads`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"cannot read parameter file '{path}': "
+                             f"{getattr(exc, 'strerror', None) or exc}") from None
+    return loads(text, base_dir=path.parent, source=str(path))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    s = str(value).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{s}"'
+
+
+def dumps(params: Parameters) -> str:
+    """The complete TOML of ``params``, every key with its unit, symbol and meaning."""
+    lines = ["# maglev_ctrl parameters (SI units; speed in km/h). Load with --params FILE.", ""]
+    for sec_name, cls in SECTIONS.items():
+        sec = getattr(params, sec_name)
+        lines.append(f"[{sec_name}]  # {cls.__doc__.strip().splitlines()[0]}")
+        for f in dataclasses.fields(cls):
+            md = f.metadata
+            sym = f" {md['symbol']}," if md["symbol"] not in ("-", "") else ""
+            lines.append(f"{f.name} = {_toml_value(getattr(sec, f.name))}  #{sym} "
+                         f"[{md['unit']}] {md['doc']}")
+        lines.append("")
+    return "\n".join(lines)
