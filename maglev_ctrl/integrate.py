@@ -145,8 +145,9 @@ class NewmarkIntegrator:
     """
 
     def __init__(self, rhs: ca.Function, mass: np.ndarray, scales, beta: float, gamma: float,
-                 max_iter: int):
+                 max_iter: int, linear_solver: str = "qr"):
         self.rhs, self.mass, self.scales = rhs, np.asarray(mass, float), scales
+        self.linear_solver = linear_solver
         self.beta, self.gamma, self.max_iter = beta, gamma, max_iter
         self.n2 = rhs.size1_in(0)
         self.n1 = rhs.size1_in(2)
@@ -193,25 +194,34 @@ class NewmarkIntegrator:
         res = ca.vertcat((ca.DM(self.mass) * a1 - F) * mech_scale,
                          (yd1 - g) * first_scale * (gam * dt))
         nres = n2 + n1
-        rfun = ca.Function("collocation_residual", [w, X, f, p], [res])
-        r_in = ca.SX.sym("r_in", nres)
-        jac = ca.jacobian(res, w)
-        update = ca.Function("newton_update", [w, X, f, p, r_in], [w - ca.solve(jac, r_in)])
-        keep = ca.Function("newton_keep", [w, X, f, p, r_in], [w])
+        rnorm = ca.norm_2(res) / math.sqrt(nres)
+        rfun = ca.Function("collocation_residual", [w, X, f, p], [res, rnorm])
+        # one Newton iteration: w <- w - J(w)^-1 r(w), then the residual at the new w
+        jfun = ca.Function("collocation_jacobian", [w, X, f, p], [ca.jacobian(res, w)])
+        wM, rM, nM = ca.MX.sym("w", nres), ca.MX.sym("r_in", nres), ca.MX.sym("n_in")
+        XM, fM, pM = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf), ca.MX.sym("p", len(CONTROL_INPUTS))
+        if self.linear_solver == "symbolic":
+            r_in = ca.SX.sym("r_in", nres)
+            w_upd = ca.Function("w_upd", [w, X, f, p, r_in], [w - ca.solve(ca.jacobian(res, w), r_in)])
+            w_new = w_upd(wM, XM, fM, pM, rM)
+        else:
+            w_new = wM - ca.solve(jfun(wM, XM, fM, pM), rM, self.linear_solver)
+        r_new, n_new = rfun(w_new, XM, fM, pM)
+        update = ca.Function("newton_update", [wM, rM, nM, XM, fM, pM], [w_new, r_new, n_new])
+        keep = ca.Function("newton_keep", [wM, rM, nM, XM, fM, pM], [wM, rM, nM])
         newton = ca.Function.conditional("newton_iteration", [keep], update)
-        post = ca.Function("advance", [w, X, f, p],
-                           [ca.vertcat(q1, v1, a1, y1, yd1), ca.norm_2(res) / math.sqrt(nres), out])
-        # MX: the Newton iterations unrolled, each skipped once the residual is below tol
+        post = ca.Function("advance", [w, X, f, p], [ca.vertcat(q1, v1, a1, y1, yd1), out])
+        # MX: the Newton iterations unrolled; once converged, the rest are skipped at no cost
         Xm, fm = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf)
         pm = ca.MX.sym("p", len(CONTROL_INPUTS))
         wm = ca.vertcat(Xm[2 * n2:3 * n2], Xm[3 * n2 + n1:])      # predictor: a1 = a0, y'1 = y'0
+        rm, norm = rfun(wm, Xm, fm, pm)
         count = 0
         for _ in range(self.max_iter):
-            rm = rfun(wm, Xm, fm, pm)
-            flag = ca.norm_2(rm) / math.sqrt(nres) > pm[7]
-            wm = newton(flag, wm, Xm, fm, pm, rm)
+            flag = norm > pm[7]
+            wm, rm, norm = newton(flag, wm, rm, norm, Xm, fm, pm)
             count = count + flag
-        X1, norm, outm = post(wm, Xm, fm, pm)
+        X1, outm = post(wm, Xm, fm, pm)
         return ca.Function("newmark_step", [Xm, fm, pm], [X1, ca.vertcat(count, norm), outm],
                            ["X", "f", "p"], ["X1", "diag", "out"])
 

@@ -241,8 +241,11 @@ class Parameters:
                 if sec not in SECTIONS or fld not in {f.name for f in dataclasses.fields(SECTIONS[sec])}:
                     raise ParameterError(f"unknown parameter '{key}'")
                 new[sec] = dataclasses.replace(new[sec], **{fld: value})
-            else:
+            elif key in SECTIONS:
                 new[key] = value
+            else:
+                raise ParameterError(f"unknown parameter section {key!r}: allowed "
+                                     + ", ".join(SECTIONS))
         return Parameters(**new)
 
     # ---- validation ----------------------------------------------------------------------
@@ -260,6 +263,7 @@ class Parameters:
             raise ParameterError(
                 f"vehicle.magnet_spacing_m = {v.magnet_spacing_m:g} puts the magnets over "
                 f"{extent:g} m: (K-1) d must be <= vehicle.length_m = {v.length_m:g} m")
+        _check_table_path(self.aero.table)
         ir = self.irregularity
         if ir.wavelength_min_m >= ir.wavelength_max_m:
             raise ParameterError(
@@ -288,14 +292,24 @@ def _check_field(name: str, f: dataclasses.Field, value: Any) -> None:
         raise ParameterError(f"{name} = {value!r} is not allowed: choose one of "
                              + ", ".join(repr(c) for c in md["choices"]))
     if want in (int, float):
-        if not math.isfinite(value):
-            raise ParameterError(f"{name} = {value!r} must be a finite number")
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an integer too large for a float
+            finite = False
+        if not finite:
+            shown = value if isinstance(value, float) else f"{str(value)[:20]}... ({len(str(value))} digits)"
+            raise ParameterError(f"{name} = {shown} must be a finite number of float range")
         lo, hi = md.get("lo"), md.get("hi")
         bad = ((lo is not None and (value <= lo if md["lo_open"] else value < lo))
                or (hi is not None and (value >= hi if md["hi_open"] else value > hi)))
         if bad:
             raise ParameterError(f"{name} = {value!r} is out of range: allowed {_range_text(md)}"
                                  f" ({md['unit']})")
+
+
+def _check_table_path(path: str) -> None:
+    if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in path):
+        raise ParameterError(f"aero.table = {path!r} contains control characters: not a file path")
 
 
 def _range_text(md) -> str:
@@ -371,18 +385,19 @@ def from_dict(data: dict, base_dir: Path | None = None) -> Parameters:
     sections = {}
     for sec_name, content in data.items():
         if sec_name not in SECTIONS:
-            raise ParameterError(f"unknown section '{sec_name}': allowed "
+            raise ParameterError(f"unknown section {sec_name!r}: allowed "
                                  + ", ".join(SECTIONS))
         if not isinstance(content, dict):
-            raise ParameterError(f"'{sec_name}' must be a table ([{sec_name}])")
+            raise ParameterError(f"{sec_name!r} must be a table ([{sec_name}])")
         cls = SECTIONS[sec_name]
         names = {f.name for f in dataclasses.fields(cls)}
         for key in content:
             if key not in names:
-                raise ParameterError(f"unknown key '{sec_name}.{key}': allowed "
+                raise ParameterError(f"unknown key {sec_name + '.' + key!r}: allowed "
                                      + ", ".join(sorted(names)))
         values = dict(content)
         if sec_name == "aero" and isinstance(values.get("table"), str) and values["table"]:
+            _check_table_path(values["table"])
             path = Path(values["table"])
             if not path.is_absolute() and base_dir is not None:
                 values["table"] = str((base_dir / path).resolve())
@@ -400,7 +415,7 @@ def load(path: str | Path) -> Parameters:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise ParameterError(f"cannot read parameter file '{path}': "
                              f"{getattr(exc, 'strerror', None) or exc}") from None
     return loads(text, base_dir=path.parent, source=str(path))
@@ -413,8 +428,15 @@ def _toml_value(value: Any) -> str:
         return str(value)
     if isinstance(value, float):
         return repr(value)
-    s = str(value).replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{s}"'
+    out = []
+    for ch in str(value):
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def dumps(params: Parameters) -> str:
