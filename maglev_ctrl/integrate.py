@@ -38,7 +38,6 @@ import casadi as ca
 import numpy as np
 import xarray as xr
 
-from . import irregularity as irr
 from .errors import ContactError, ConvergenceError, MaglevError
 from .model import CONTROL_INPUTS, Model, VEHICLE_DOFS
 
@@ -61,7 +60,7 @@ class Route:
     @property
     def x_mid0(self) -> float:
         """Frame midpoint at t = 0, m."""
-        return -self.model.params.simulation.approach_m - float(self.model.offsets.max())
+        return self.model.x_front_start - float(self.model.offsets.max())
 
     @property
     def x_end_rear(self) -> float:
@@ -81,12 +80,6 @@ class Route:
         """Index (0-based, may be < 0 or >= N) of the span under the rear magnet."""
         L = self.model.params.guideway.span_length_m
         return np.floor(self.magnet_positions(t).min(axis=0) / L + 1e-12).astype(int)
-
-    @cached_property
-    def irregularity(self) -> ca.Function:
-        """The rail profile, ramping in at the front magnet's start position."""
-        x_start = self.x_mid0 + float(self.model.offsets.max())
-        return irr.profile_function(self.model.params.irregularity, x_start)
 
     def forcing(self, t: np.ndarray, first_span: np.ndarray, n_spans: int) -> dict:
         """Mode shapes at the magnets for spans ``first_span + 0..n_spans-1`` and the rail.
@@ -109,7 +102,7 @@ class Route:
         # -> (T, K, S*nm) with the mode index fastest inside each span block
         Phi = np.transpose(phi, (3, 2, 1, 0)).reshape(len(t), K, n_spans * nm)
         dPhi = np.transpose(dphi, (3, 2, 1, 0)).reshape(len(t), K, n_spans * nm)
-        r, drdx = irr.evaluate(self.irregularity, x)
+        r, drdx = m.rail_irregularity_fast(x)
         return dict(Phi=Phi, dPhi=dPhi, r=r.T, rdot=(self.speed_m_s * drdx).T)
 
 
@@ -435,7 +428,7 @@ def _run_idas(model: Model, route: Route, p: np.ndarray, eq: dict, rtol: float) 
                 dPhi[k, j * nm:(j + 1) * nm] = dphi.T
     rr, drdx = [], []
     for k in range(K):
-        a, b = route.irregularity(xk[k])
+        a, b = model.rail_irregularity(xk[k])
         rr.append(a), drdx.append(b)
     r, rdot = ca.vertcat(*rr), ps[0] * ca.vertcat(*drdx)
     q, v, y = x[:n2], x[n2:2 * n2], x[2 * n2:]

@@ -16,6 +16,7 @@ Everything is drawn from ``numpy.random.default_rng(seed)``: same seed, same pro
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -23,7 +24,7 @@ import numpy as np
 
 from .parameters import Irregularity
 
-__all__ = ["psd", "Components", "sample", "profile_function", "evaluate"]
+__all__ = ["psd", "Components", "sample", "profile_function", "evaluate", "HermiteProfile"]
 
 
 def psd(omega, ir: Irregularity):
@@ -83,3 +84,34 @@ def evaluate(fun: ca.Function, x) -> tuple[np.ndarray, np.ndarray]:
     flat = x.reshape(1, -1)
     r, drdx = fun.map(flat.shape[1])(flat)
     return np.asarray(r).reshape(x.shape), np.asarray(drdx).reshape(x.shape)
+
+
+class HermiteProfile:
+    """Fast numerical evaluation of a profile Function: cubic Hermite on a fine grid.
+
+    The profile and its slope are evaluated once, by ``fun``, on a grid of spacing
+    ``spacing`` (default: 1/50 of the shortest wavelength) over ``[x_lo, x_hi]``; between
+    grid points the cubic Hermite interpolant is exact to about (k h)^4 / 384 of the
+    amplitude (6.5e-7 for 50 points per wavelength), its slope to about (k h)^3 / 72.
+    Outside the grid the end values are held.
+    """
+
+    def __init__(self, fun: ca.Function, x_lo: float, x_hi: float, spacing: float):
+        n = int(math.ceil((x_hi - x_lo) / spacing)) + 1
+        self.x0, self.h = x_lo, (x_hi - x_lo) / (n - 1)
+        self.x = x_lo + self.h * np.arange(n)
+        self.r, self.drdx = evaluate(fun, self.x)
+
+    def __call__(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(r, dr/dx) at ``x`` (any shape), m and m/m."""
+        x = np.asarray(x, dtype=float)
+        s = np.clip((x - self.x0) / self.h, 0.0, len(self.x) - 1.0)
+        i = np.minimum(np.floor(s).astype(int), len(self.x) - 2)
+        t = s - i
+        r0, r1 = self.r[i], self.r[i + 1]
+        m0, m1 = self.drdx[i] * self.h, self.drdx[i + 1] * self.h
+        t2, t3 = t * t, t * t * t
+        r = (2 * t3 - 3 * t2 + 1) * r0 + (t3 - 2 * t2 + t) * m0 + (-2 * t3 + 3 * t2) * r1 + (t3 - t2) * m1
+        dr = ((6 * t2 - 6 * t) * r0 + (3 * t2 - 4 * t + 1) * m0 + (-6 * t2 + 6 * t) * r1
+              + (3 * t2 - 2 * t) * m1) / self.h
+        return r, dr

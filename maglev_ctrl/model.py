@@ -39,6 +39,7 @@ import control
 import numpy as np
 
 from . import aero as aero_mod
+from . import irregularity as irr
 from .errors import EquilibriumError
 from .parameters import Parameters
 
@@ -147,6 +148,27 @@ class Model:
         self.mode_shapes = mode_shape_function(L, g.modes_per_span)
 
     # ---------------------------------------------------------------------------------------
+    @property
+    def x_front_start(self) -> float:
+        """Front-magnet position at t = 0 (x = 0: left support of span 1), m."""
+        return -self.params.simulation.approach_m
+
+    @cached_property
+    def rail_irregularity(self) -> ca.Function:
+        """``rail_irregularity(x) -> (r, dr/dx)``: the eq 14 profile, ramping in at the front
+        magnet's start position (so a trimmed start sees none)."""
+        return irr.profile_function(self.params.irregularity, self.x_front_start)
+
+    @cached_property
+    def rail_irregularity_fast(self) -> irr.HermiteProfile:
+        """The same profile, tabulated once for fast numerical evaluation along a run."""
+        g, s = self.params.guideway, self.params.simulation
+        extent = float(self.offsets.max() - self.offsets.min())
+        lo = self.x_front_start - extent - 1.0
+        hi = g.n_spans * g.span_length_m + s.departure_m + extent + 1.0
+        return irr.HermiteProfile(self.rail_irregularity, lo, hi,
+                                  self.params.irregularity.wavelength_min_m / 50.0)
+
     def mass_diagonal(self, n_spans: int | None = None) -> np.ndarray:
         """Diagonal of M for ``q`` (kg, kg m^2, then modal masses m L/2) for ``n_spans`` spans
         (default: the window)."""
