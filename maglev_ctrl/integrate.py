@@ -41,7 +41,8 @@ import xarray as xr
 from .errors import ContactError, ConvergenceError, MaglevError
 from .model import CONTROL_INPUTS, Model, VEHICLE_DOFS
 
-__all__ = ["Route", "NewmarkIntegrator", "simulate", "RunResult", "free_vibration"]
+__all__ = ["Route", "NewmarkIntegrator", "simulate", "RunResult", "free_vibration", "reference_ode",
+           "reference_initial_state", "reference_state_scale"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -405,53 +406,73 @@ def _run_newmark(model: Model, route: Route, p: np.ndarray, eq: dict) -> dict:
                 error=failure)
 
 
-def _run_idas(model: Model, route: Route, p: np.ndarray, eq: dict, rtol: float) -> dict:
+def reference_ode(model: Model, route: Route):
+    """The whole model (every span) as one explicit ODE x' = ode(x, t, p) for the reference
+    integrators (IDAS, scipy): ``x = [q, v, y]``, mode shapes and irregularity as symbolic
+    functions of time, accelerations ``F / M`` from the same ``Model.plant_function``.
+
+    Returns ``(ode, out, n2)``: CasADi Functions ``ode(x, t, p) -> x'`` and
+    ``out(x, t, p) -> (a, G, h, V, i)``, and the number of second-order DOFs.
+    """
     lay = model.layout
     N = model.params.guideway.n_spans
     K, nm, n1 = lay.n_magnets, lay.n_modes, lay.n_first
     ng = N * nm
     n2 = 4 + ng
-    plant = model.plant_all_spans
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", 2 * n2 + n1)
     ps = ca.SX.sym("p", len(CONTROL_INPUTS))
     xk = route.x_mid0 + ps[0] * t + ca.DM(model.offsets)
     L = model.params.guideway.span_length_m
-    flexible = model.params.guideway.model == "modal"
     Phi = ca.SX.zeros(K, ng)
     dPhi = ca.SX.zeros(K, ng)
-    if flexible:
+    if model.params.guideway.model == "modal":
         for k in range(K):
             for j in range(N):
                 phi, dphi = model.mode_shapes(xk[k] - j * L)
                 Phi[k, j * nm:(j + 1) * nm] = phi.T
                 dPhi[k, j * nm:(j + 1) * nm] = dphi.T
-    rr, drdx = [], []
-    for k in range(K):
-        a, b = model.rail_irregularity(xk[k])
-        rr.append(a), drdx.append(b)
+    rr, drdx = zip(*(model.rail_irregularity(xk[k]) for k in range(K)))
     r, rdot = ca.vertcat(*rr), ps[0] * ca.vertcat(*drdx)
     q, v, y = x[:n2], x[n2:2 * n2], x[2 * n2:]
-    F, g, G, h, V, i = plant(q, v, y, Phi, dPhi, r, rdot, ps)
+    F, g, G, h, V, i = model.plant_all_spans(q, v, y, Phi, dPhi, r, rdot, ps)
     acc = F / ca.DM(model.mass_diagonal(N))
-    ode = ca.vertcat(v, acc, g)
-    n_steps = route.n_steps
-    tgrid = np.arange(n_steps + 1) * route.dt
-    # scale the states so that one tolerance fits all (positions ~ mm, fluxes ~ 1e3 A/m)
-    xs = np.concatenate([np.full(n2, 1e-3), np.full(n2, 1e-2), np.abs(eq["y"]) + 1.0])
-    xsc = ca.SX.sym("xs", x.shape[0])
-    ode_s = ca.substitute(ode, x, xsc * ca.DM(xs)) / ca.DM(xs)
-    dae = {"x": xsc, "p": ps, "t": t, "ode": ode_s}
-    opts = {"abstol": rtol * 1e-3, "reltol": rtol, "max_num_steps": 1000000}
-    F_int = ca.integrator("reference", "idas", dae, 0.0, tgrid, opts)
-    x0 = np.zeros(2 * n2 + n1)
+    ode = ca.Function("reference_ode", [x, t, ps], [ca.vertcat(v, acc, g)], ["x", "t", "p"], ["xdot"])
+    out = ca.Function("reference_out", [x, t, ps], [acc, G, h, V, i])
+    return ode, out, n2
+
+
+def reference_initial_state(model: Model, eq: dict) -> np.ndarray:
+    """``x = [q, v, y]`` of :func:`reference_ode` at the trimmed equilibrium."""
+    n2 = 4 + model.params.guideway.n_spans * model.layout.n_modes
+    x0 = np.zeros(2 * n2 + model.layout.n_first)
     x0[:4] = eq["qv"]
     x0[2 * n2:] = eq["y"]
+    return x0
+
+
+def reference_state_scale(model: Model, eq: dict) -> np.ndarray:
+    """Typical magnitudes of the reference state (positions ~ mm, fluxes ~ 1e3 A/m), so that
+    one relative/absolute tolerance pair fits every component."""
+    n2 = 4 + model.params.guideway.n_spans * model.layout.n_modes
+    return np.concatenate([np.full(n2, 1e-3), np.full(n2, 1e-2), np.abs(eq["y"]) + 1.0])
+
+
+def _run_idas(model: Model, route: Route, p: np.ndarray, eq: dict, rtol: float) -> dict:
+    N, nm = model.params.guideway.n_spans, model.layout.n_modes
+    ode, out_fun, n2 = reference_ode(model, route)
+    xs = reference_state_scale(model, eq)
+    xsc, t, ps = ca.SX.sym("xs", len(xs)), ca.SX.sym("t"), ca.SX.sym("p", len(CONTROL_INPUTS))
+    dae = {"x": xsc, "p": ps, "t": t, "ode": ode(xsc * ca.DM(xs), t, ps) / ca.DM(xs)}
+    n_steps = route.n_steps
+    tgrid = np.arange(n_steps + 1) * route.dt
+    opts = {"abstol": rtol * 1e-3, "reltol": rtol, "max_num_steps": 1000000}
+    F_int = ca.integrator("reference", "idas", dae, 0.0, tgrid, opts)
+    x0 = reference_initial_state(model, eq)
     sol = np.asarray(F_int(x0=x0 / xs, p=p)["xf"]) * xs[:, None]
     sol = np.hstack([x0[:, None], sol]) if sol.shape[1] == n_steps else sol
-    out_fun = ca.Function("ref_out", [x, t, ps], [acc, G, h, V, i])
     acc_v, G_v, h_v, V_v, i_v = (np.asarray(a) for a in
-                                    out_fun.map(sol.shape[1])(sol, tgrid[None, :], p))
+                                 out_fun.map(sol.shape[1])(sol, tgrid[None, :], p))
     girder = np.stack([sol[4:n2].reshape(N, nm, -1), sol[n2 + 4:2 * n2].reshape(N, nm, -1),
                        acc_v[4:].reshape(N, nm, -1)])
     out = np.vstack([G_v, h_v, V_v, i_v])

@@ -1,0 +1,143 @@
+"""Time one closed-loop run three ways on the same model, side by side, and print ratios.
+
+    python benchmarks/bench_simulate.py [--speed 700] [--dt 1e-3] [--quick]
+
+1. our Newmark-consistent collocation (CasADi mapaccum over one step Function);
+2. SUNDIALS IDAS through CasADi on the same equations (every span, symbolic forcing);
+3. scipy.integrate.solve_ivp(method="Radau") on the same CasADi right-hand side and its
+   exact Jacobian -- what a user without this toolkit would write.
+
+"Equal accuracy": a tight IDAS run (rtol 1e-9) is the truth; for IDAS and Radau the script
+walks down the tolerance until both a_v,max (eq 15) and the departure-girder midspan a_max
+are at least as accurate as the Newmark run's, and times that run. Figures are printed, not
+asserted (timings do not belong in tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from maglev_ctrl.integrate import (Route, newmark_for, reference_initial_state, reference_ode,
+                                   reference_state_scale, simulate)
+from maglev_ctrl.model import Model
+from maglev_ctrl.parameters import paper
+
+
+def metrics_from_states(model, route, p, sol_t, sol_x):
+    """a_v,max and departure a_mid,max of a reference-form trajectory (x = [q, v, y])."""
+    _, out, n2 = reference_ode(model, route)
+    acc = np.asarray(out.map(len(sol_t))(sol_x, sol_t[None, :], p)[0])
+    a_body = acc[2][None, :] + model.offsets[:, None] * acc[3][None, :]
+    nm = model.layout.n_modes
+    N = model.params.guideway.n_spans
+    mid = np.sin(np.arange(1, nm + 1) * np.pi / 2)
+    a_mid = mid @ acc[4 + (N - 1) * nm:4 + N * nm]
+    return float(np.max(np.abs(a_body))), float(np.max(np.abs(a_mid)))
+
+
+def run_radau(model, speed_kmh, dt, rtol):
+    p = model.p_vector(speed_kmh, aero_on=True, dt=dt)
+    route = Route(model, p[0], p[1])
+    eq = model.equilibrium(p)
+    ode, _, _ = reference_ode(model, route)
+    x, t = ca.SX.sym("x", ode.size1_in(0)), ca.SX.sym("t")
+    rhs = ca.Function("rhs", [t, x], [ode(x, t, p)])
+    jac = ca.Function("radau_jacobian", [t, x], [ca.densify(ca.jacobian(ode(x, t, p), x))])
+    x0 = reference_initial_state(model, eq)
+    atol = rtol * 1e-3 * reference_state_scale(model, eq)
+    tgrid = np.arange(route.n_steps + 1) * route.dt
+    t0 = time.perf_counter()
+    sol = solve_ivp(lambda tt, xx: np.asarray(rhs(tt, xx)).ravel(), (0, tgrid[-1]), x0,
+                    method="Radau", t_eval=tgrid, rtol=rtol, atol=atol,
+                    jac=lambda tt, xx: np.asarray(jac(tt, xx)))
+    wall = time.perf_counter() - t0
+    av, am = metrics_from_states(model, route, p, sol.t, sol.y)
+    return dict(wall=wall, a_v_max=av, a_mid=am, nfev=sol.nfev, njev=sol.njev, ok=sol.success)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--speed", type=float, default=700.0, help="km/h")
+    ap.add_argument("--dt", type=float, default=1e-3, help="Newmark step and output grid, s")
+    ap.add_argument("--quick", action="store_true", help="skip the Radau tolerance walk")
+    args = ap.parse_args()
+
+    t0 = time.perf_counter()
+    model = Model(paper())
+    nw = newmark_for(model)
+    _ = nw.step
+    t_build = time.perf_counter() - t0
+    print(f"model + step build: {t_build:.2f} s")
+
+    cold = simulate(model, args.speed, aero=True, dt=args.dt).raise_if_failed().summary
+    warm = min((simulate(model, args.speed, aero=True, dt=args.dt).raise_if_failed().summary
+                for _ in range(3)), key=lambda s: s["wall_time_s"])
+    steps = warm["steps"]
+    # the pure stepping cost: the accumulated step Function alone, on one core
+    p = model.p_vector(args.speed, aero_on=True, dt=args.dt)
+    F = nw.accumulated(1024)
+    route = Route(model, p[0], p[1])
+    fr = route.forcing(np.arange(1, 1025) * p[1] + 1.0, np.zeros(1024, int), model.layout.n_window)
+    f = np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(1024, -1),
+                        fr["dPhi"].transpose(0, 2, 1).reshape(1024, -1), fr["r"], fr["rdot"]], 1).T
+    eq = model.equilibrium(p)
+    X0 = np.zeros(nw.nX)
+    X0[:4] = eq["qv"]
+    X0[3 * nw.n2:3 * nw.n2 + nw.n1] = eq["y"]
+    F(X0, f, p)
+    t1 = time.perf_counter()
+    for _ in range(5):
+        F(X0, f, p)
+    per_step = (time.perf_counter() - t1) / (5 * 1024)
+    print(f"Newmark at {args.speed:g} km/h, dt {args.dt * 1e3:g} ms: {steps} steps, "
+          f"cold {cold['wall_time_s']:.3f} s, warm {warm['wall_time_s']:.3f} s "
+          f"({warm['wall_time_s'] / steps * 1e6:.1f} us/step all-in; step Function alone "
+          f"{per_step * 1e6:.1f} us/step, Newton iterations <= {warm['newton_iterations_max']})")
+
+    t1 = time.perf_counter()
+    truth = simulate(model, args.speed, aero=True, dt=args.dt, integrator="idas",
+                     reference_tol=1e-9).raise_if_failed().summary
+    print(f"truth: IDAS rtol 1e-9 in {time.perf_counter() - t1:.1f} s: a_v,max "
+          f"{truth['a_v_max']:.5f} m/s^2, a_mid,max {truth['a_mid_max_departure']:.4f} m/s^2")
+
+    def errors(av, am):
+        return abs(av / truth["a_v_max"] - 1), abs(am / truth["a_mid_max_departure"] - 1)
+
+    e_nm = errors(warm["a_v_max"], warm["a_mid_max_departure"])
+    print(f"Newmark errors: a_v,max {e_nm[0]:.3%}, a_mid,max {e_nm[1]:.3%}")
+
+    rows = [("Newmark (ours)", warm["wall_time_s"], e_nm)]
+    for div in (2, 4):
+        s = simulate(model, args.speed, aero=True, dt=args.dt / div).raise_if_failed().summary
+        e = errors(s["a_v_max"], s["a_mid_max_departure"])
+        rows.append((f"Newmark dt/{div}", s["wall_time_s"], e))
+    for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7):
+        s = simulate(model, args.speed, aero=True, dt=args.dt, integrator="idas",
+                     reference_tol=rtol).summary
+        e = errors(s["a_v_max"], s["a_mid_max_departure"])
+        print(f"  IDAS rtol {rtol:g}: {s['wall_time_s']:.2f} s, errors {e[0]:.3%}, {e[1]:.3%}")
+        if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
+            rows.append((f"IDAS rtol {rtol:g}", s["wall_time_s"], e))
+            break
+    if not args.quick:
+        for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
+            r = run_radau(model, args.speed, args.dt, rtol)
+            e = errors(r["a_v_max"], r["a_mid"])
+            print(f"  Radau rtol {rtol:g}: {r['wall']:.2f} s ({r['nfev']} f, {r['njev']} J), "
+                  f"errors {e[0]:.3%}, {e[1]:.3%}")
+            if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
+                rows.append((f"solve_ivp Radau rtol {rtol:g}", r["wall"], e))
+                break
+    print("\nat equal or better accuracy than Newmark at dt = {:g} ms:".format(args.dt * 1e3))
+    print(f"{'integrator':32s} {'wall s':>8s} {'x Newmark':>10s} {'err a_v':>8s} {'err a_mid':>9s}")
+    for name, wall, e in rows:
+        print(f"{name:32s} {wall:8.3f} {wall / warm['wall_time_s']:10.1f} {e[0]:8.3%} {e[1]:9.3%}")
+
+
+if __name__ == "__main__":
+    main()
