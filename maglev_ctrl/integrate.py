@@ -162,7 +162,7 @@ class NewmarkIntegrator:
         Phi = ca.reshape(f[:K * ng], K, ng)
         dPhi = ca.reshape(f[K * ng:2 * K * ng], K, ng)
         r, rdot = f[2 * K * ng:2 * K * ng + K], f[2 * K * ng + K:]
-        F, g, G, h, V, i = model.plant(q, v, y, Phi, dPhi, r, rdot, p)
+        F, g, G, h, V, i, _ = model.plant(q, v, y, Phi, dPhi, r, rdot, ca.DM.zeros(K), p)
         rhs = ca.Function("vehicle_rhs", [q, v, y, f, p], [F, g, ca.vertcat(G, h, V, i)])
         s = model.params.simulation
         return cls(rhs, model.mass_diagonal(), model.residual_scales, s.newmark_beta,
@@ -435,7 +435,7 @@ def reference_ode(model: Model, route: Route):
     rr, drdx = zip(*(model.rail_irregularity(xk[k]) for k in range(K)))
     r, rdot = ca.vertcat(*rr), ps[0] * ca.vertcat(*drdx)
     q, v, y = x[:n2], x[n2:2 * n2], x[2 * n2:]
-    F, g, G, h, V, i = model.plant_all_spans(q, v, y, Phi, dPhi, r, rdot, ps)
+    F, g, G, h, V, i, _ = model.plant_all_spans(q, v, y, Phi, dPhi, r, rdot, ca.DM.zeros(K), ps)
     acc = F / ca.DM(model.mass_diagonal(N))
     ode = ca.Function("reference_ode", [x, t, ps], [ca.vertcat(v, acc, g)], ["x", "t", "p"], ["xdot"])
     out = ca.Function("reference_out", [x, t, ps], [acc, G, h, V, i])

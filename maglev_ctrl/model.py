@@ -40,13 +40,14 @@ import numpy as np
 
 from . import aero as aero_mod
 from . import irregularity as irr
-from .errors import EquilibriumError
+from .errors import EquilibriumError, ParameterError
 from .parameters import Parameters
 
 __all__ = ["Layout", "Model", "CONTROL_INPUTS", "mode_shape_function", "kmh"]
 
 #: order of the entries of the run-time parameter vector ``p`` of every model function
-CONTROL_INPUTS = ("speed_m_s", "dt_s", "kp", "ki", "gap_gain", "gap_rate_gain", "aero_on", "tol")
+CONTROL_INPUTS = ("speed_m_s", "dt_s", "kp", "ki", "gap_gain", "gap_rate_gain", "aero_on", "tol",
+                  "kd")
 
 VEHICLE_DOFS = ("u_b", "theta_b", "u_v", "theta_v")
 
@@ -78,6 +79,7 @@ class Layout:
     n_modes: int
     n_window: int
     pade_order: int
+    derivative: bool = False
 
     @property
     def n_girder(self) -> int:
@@ -92,13 +94,24 @@ class Layout:
         return self.n_magnets * self.pade_order
 
     @property
+    def n_deriv(self) -> int:
+        return self.n_magnets if self.derivative else 0
+
+    @property
     def n_first(self) -> int:
-        return 2 * self.n_magnets + self.n_delay
+        return 2 * self.n_magnets + self.n_deriv + self.n_delay
 
     def first_order_names(self) -> list[str]:
+        """Names of ``y``: fluxes, flux-error integrals, derivative filters, delay states."""
         K = self.n_magnets
         return ([f"gamma_{k + 1}" for k in range(K)] + [f"z_{k + 1}" for k in range(K)]
+                + [f"xfilt_{k + 1}" for k in range(self.n_deriv)]
                 + [f"xdelay_{k + 1}_{j + 1}" for k in range(K) for j in range(self.pade_order)])
+
+    def second_order_names(self) -> list[str]:
+        """Names of ``q``: vehicle DOFs, then window span j (0-based offset), mode n."""
+        return list(VEHICLE_DOFS) + [f"q_w{j}_{n + 1}" for j in range(self.n_window)
+                                     for n in range(self.n_modes)]
 
 
 class Model:
@@ -117,7 +130,7 @@ class Model:
         n_window = int(math.floor(extent / g.span_length_m)) + 2
         c = params.controller
         self.layout = Layout(v.n_magnets, g.modes_per_span, n_window,
-                             c.pade_order if c.loop_delay_s > 0 else 0)
+                             c.pade_order if c.loop_delay_s > 0 else 0, c.kd > 0)
         self.table = aero_mod.load_table(params.aero.table)
         self.G0 = params.magnet_force0_N
         self.kappa0 = params.kappa0
@@ -179,30 +192,35 @@ class Model:
                  gains: dict | None = None) -> np.ndarray:
         """The run-time vector ``p`` (see :data:`CONTROL_INPUTS`) from the parameters."""
         c, s = self.params.controller, self.params.simulation
-        gains = dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain,
-                     **(gains or {}))
+        gains = dict(dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain,
+                          kd=c.kd), **(gains or {}))
+        if gains["kd"] and not self.layout.derivative:
+            raise ParameterError("a derivative gain needs a model built with controller.kd > 0 "
+                                 "(it adds the derivative-filter states)")
         on = self.params.aero.enabled if aero_on is None else aero_on
         return np.array([kmh(speed_kmh), s.dt_s if dt is None else dt, gains["kp"], gains["ki"],
                          gains["gap_gain"], gains["gap_rate_gain"], 1.0 if on else 0.0,
-                         s.unbalanced_tol])
+                         s.unbalanced_tol, gains["kd"]])
 
     # ---------------------------------------------------------------------------------------
     @cached_property
     def core(self) -> ca.Function:
         """The plant: forces on the vehicle DOFs, first-order rates, and magnet quantities.
 
-        ``core(qv[4], vv[4], y, w[K], wdot[K], r[K], rdot[K], p) ->
-        (Fv[4], ydot, G[K], h[K], V[K], i[K])``
+        ``core(qv[4], vv[4], y, w[K], wdot[K], r[K], rdot[K], u[K], p) ->
+        (Fv[4], ydot, G[K], h[K], V[K], i[K], e[K])``
 
         * ``Fv``: right-hand side of ``M_v qv'' = Fv`` (eqs 3-4 with errata 3-5): suspension,
           magnet forces, weight, aerodynamic loads; N and N m.
         * ``ydot``: eq 6 (flux), eq 7 (integral of the flux error), Pade delay states.
         * ``G`` magnet forces (eq 5, N, up on the frame, down on the rail), ``h`` gaps (m),
-          ``V`` coil voltages after the delay (V), ``i = gamma h`` currents (A).
+          ``V`` coil voltages after the delay (V), ``i = gamma h`` currents (A), ``e`` the
+          flux error ``gamma_ref - gamma`` the controller acts on (A/m).
 
         ``w, wdot``: girder deflection under the magnets, downward positive, and its total
         time derivative; ``r, rdot``: rail irregularity under the magnets and its total time
-        derivative (both m, m/s).
+        derivative (both m, m/s); ``u``: an external voltage command added to the
+        controller's (V; zero in runs, the input of the linearised loop).
         """
         P = self.params
         K, lay = self.layout.n_magnets, self.layout
@@ -212,8 +230,9 @@ class Model:
         y = ca.SX.sym("y", lay.n_first)
         w, wdot = ca.SX.sym("w", K), ca.SX.sym("wdot", K)
         r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
+        u = ca.SX.sym("u", K)
         p = ca.SX.sym("p", len(CONTROL_INPUTS))
-        speed, kp, ki, gh, gd, aero_on = p[0], p[2], p[3], p[4], p[5], p[6]
+        speed, kp, ki, gh, gd, aero_on, kd = p[0], p[2], p[3], p[4], p[5], p[6], p[8]
         u_b, th_b, u_v, th_v = qv[0], qv[1], qv[2], qv[3]
         du_b, dth_b, du_v, dth_v = vv[0], vv[1], vv[2], vv[3]
         d = ca.DM(self.offsets)
@@ -234,11 +253,17 @@ class Model:
         # controller, eq 7 + gap-dependent flux reference (physics-notes s.3)
         gamma_ref = self.gamma0 + gh * (h - h0) + gd * dh
         e = gamma_ref - gamma
-        v_cmd = self.V0 + kp * e + ki * z
+        v_cmd = self.V0 + kp * e + ki * z + u
+        ydot_filter = []
+        if lay.derivative:   # Kd s / (1 + s Tf) on the flux error: x_f' = (e - x_f) / Tf
+            tf = P.controller.derivative_filter_s
+            xf = y[2 * K:3 * K]
+            v_cmd = v_cmd + kd * (e - xf) / tf
+            ydot_filter = [(e - xf) / tf]
         ydot_delay = []
         if self.delay_ss is not None:
             A, B, C, D = (ca.DM(m) for m in self.delay_ss)
-            xd = ca.reshape(y[2 * K:], lay.pade_order, K)
+            xd = ca.reshape(y[2 * K + lay.n_deriv:], lay.pade_order, K)
             volt = []
             for k in range(K):
                 ydot_delay.append(A @ xd[:, k] + B * v_cmd[k])
@@ -268,10 +293,11 @@ class Model:
             -f_heave + (0 if on_frame else lift),
             -f_pitch + (0 if on_frame else moment),
         )
-        ydot = ca.vertcat(dgamma, e, *ydot_delay)
-        return ca.Function("core", [qv, vv, y, w, wdot, r, rdot, p], [Fv, ydot, G, h, V, current],
-                           ["qv", "vv", "y", "w", "wdot", "r", "rdot", "p"],
-                           ["Fv", "ydot", "G", "h", "V", "i"])
+        ydot = ca.vertcat(dgamma, e, *ydot_filter, *ydot_delay)
+        return ca.Function("core", [qv, vv, y, w, wdot, r, rdot, u, p],
+                           [Fv, ydot, G, h, V, current, e],
+                           ["qv", "vv", "y", "w", "wdot", "r", "rdot", "u", "p"],
+                           ["Fv", "ydot", "G", "h", "V", "i", "e"])
 
     @cached_property
     def girder(self) -> ca.Function:
@@ -317,8 +343,8 @@ class Model:
     def plant_function(self, n_spans: int) -> ca.Function:
         """Coupled vehicle + ``n_spans`` girders: ``M q'' = F``, ``y' = g``.
 
-        ``plant(q, v, y, Phi, dPhi, r, rdot, p) -> (F[n2], ydot, G, h, V, i)``: the one
-        right-hand side every integrator and the linearisation use.
+        ``plant(q, v, y, Phi, dPhi, r, rdot, u, p) -> (F[n2], ydot, G, h, V, i, e)``: the one
+        right-hand side every integrator and the linearisation use (``u``: see :attr:`core`).
         """
         lay = self.layout
         K, ng = lay.n_magnets, n_spans * lay.n_modes
@@ -327,14 +353,15 @@ class Model:
         girder = self.girder_function(n_spans)
         Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
         r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
+        u = ca.SX.sym("u", K)
         p = ca.SX.sym("p", len(CONTROL_INPUTS))
         _, w, wdot = girder(q[4:], v[4:], ca.SX.zeros(K), Phi, dPhi, p)
-        Fv, ydot, G, h, V, i = self.core(q[:4], v[:4], y, w, wdot, r, rdot, p)
+        Fv, ydot, G, h, V, i, e = self.core(q[:4], v[:4], y, w, wdot, r, rdot, u, p)
         Fg, _, _ = girder(q[4:], v[4:], G, Phi, dPhi, p)
         F = ca.vertcat(Fv, Fg)
-        return ca.Function("plant", [q, v, y, Phi, dPhi, r, rdot, p], [F, ydot, G, h, V, i],
-                           ["q", "v", "y", "Phi", "dPhi", "r", "rdot", "p"],
-                           ["F", "ydot", "G", "h", "V", "i"])
+        return ca.Function("plant", [q, v, y, Phi, dPhi, r, rdot, u, p], [F, ydot, G, h, V, i, e],
+                           ["q", "v", "y", "Phi", "dPhi", "r", "rdot", "u", "p"],
+                           ["F", "ydot", "G", "h", "V", "i", "e"])
 
     # ---------------------------------------------------------------------------------------
     def residual_scales(self, p: ca.SX) -> tuple:
@@ -352,69 +379,116 @@ class Model:
         ki = p[3]
         R0h0 = self.V0 / self.gamma0
         first = ca.vertcat(ca.DM.ones(K) / self.gamma0, ca.DM.ones(K) * (ki + R0h0) / self.V0,
-                           ca.DM.ones(lay.n_delay) / self.V0)
+                           ca.DM.ones(lay.n_deriv) / self.gamma0, ca.DM.ones(lay.n_delay) / self.V0)
         return ca.DM(mech), first
 
     # ---------------------------------------------------------------------------------------
     def initial_guess(self) -> dict:
-        """The aero-off equilibrium: everything at rest, gamma = gamma0, z = 0 (exact)."""
+        """The aero-off equilibrium on a rigid rail: at rest, gamma = gamma0, z = 0 (exact)."""
         lay = self.layout
+        K = lay.n_magnets
         y = np.zeros(lay.n_first)
-        y[:lay.n_magnets] = self.gamma0
+        y[:K] = self.gamma0
         if self.delay_ss is not None:
             A, B, _, _ = self.delay_ss
             xd = -np.linalg.solve(A, B[:, 0] * self.V0)
-            y[2 * lay.n_magnets:] = np.tile(xd, lay.n_magnets)
-        return dict(qv=np.zeros(4), y=y)
+            y[2 * K + lay.n_deriv:] = np.tile(xd, K)
+        return dict(q=np.zeros(lay.n_second), y=y, u=np.zeros(K))
 
-    @cached_property
-    def _equilibrium_solver(self) -> ca.Function:
+    def _trim_residual(self, integral: bool, fix_frame: bool) -> ca.Function:
+        """Residual of the closed-loop equilibrium, written with the loop open at ``u``.
+
+        Unknowns ``x = [q, gamma, x_filter, x_delay, u]`` (without ``u_b, theta_b`` when
+        ``fix_frame``); the controller's steady command is ``V0 + u``: with integral action
+        ``e = 0`` (then ``z = u / Ki``), without it ``u = Kp e``.
+        """
         lay = self.layout
-        K = lay.n_magnets
-        x = ca.SX.sym("x", 4 + lay.n_first)
+        K, n2, nd = lay.n_magnets, lay.n_second, lay.n_deriv
+        nq = n2 - 2 if fix_frame else n2
+        x = ca.SX.sym("x", nq + K + nd + lay.n_delay + K)
         p = ca.SX.sym("p", len(CONTROL_INPUTS))
-        zero = ca.DM.zeros(K)
-        Fv, ydot, *_ = self.core(x[:4], ca.DM.zeros(4), x[4:], zero, zero, zero, zero, p)
-        _, first = self.residual_scales(p)
-        res = ca.vertcat(Fv / self.G0, ydot * first * 1e-3)
-        rf = ca.Function("eq_res", [x, p], [res])
-        return ca.rootfinder("equilibrium", "newton", rf,
-                             {"abstol": 1e-13, "max_iter": 50, "error_on_fail": False})
+        Phi = ca.SX.sym("Phi", K, lay.n_girder)
+        q = ca.vertcat(ca.SX.zeros(2), x[:nq]) if fix_frame else x[:nq]
+        gamma = x[nq:nq + K]
+        rest = x[nq + K:nq + K + nd + lay.n_delay]
+        u = x[nq + K + nd + lay.n_delay:]
+        y = ca.vertcat(gamma, ca.SX.zeros(K), rest)
+        p_open = ca.vertcat(p[:2], 0, 0, p[4:8], 0)          # Kp = Ki = Kd = 0: V_cmd = V0 + u
+        zK = ca.SX.zeros(K)
+        F, ydot, *_, e = self.plant(q, ca.SX.zeros(n2), y, Phi, ca.SX.zeros(K, lay.n_girder),
+                                    zK, zK, u, p_open)
+        mech, first = self.residual_scales(p)
+        Fs = F * mech
+        ctrl = e / self.gamma0 if integral else (u - p[2] * e) / self.V0
+        res = ca.vertcat(Fs[2:] if fix_frame else Fs, ydot[:K] / self.gamma0,
+                         ydot[2 * K:] * first[2 * K:] * 1e-3, ctrl)
+        return ca.Function("trim_residual", [x, p, Phi], [res, F])
 
-    def equilibrium(self, p: np.ndarray) -> dict:
-        """Static equilibrium on a rigid rail at the run's speed (trimmed start, item 4).
+    def _trim_solver(self, integral: bool, fix_frame: bool) -> ca.Function:
+        key = ("_trim", integral, fix_frame)
+        if key not in self.__dict__:
+            rf = self._trim_residual(integral, fix_frame)
+            ins = rf.mx_in()
+            g = ca.Function("trim_g", ins, [rf(*ins)[0]])
+            self.__dict__[key] = (ca.rootfinder("trim", "newton", g,
+                                                {"abstol": 1e-13, "max_iter": 60,
+                                                 "error_on_fail": False}), rf)
+        return self.__dict__[key]
 
-        Solves ``Fv = 0, ydot = 0`` with the vehicle at rest, gaps free, including the steady
-        aerodynamic lift and moment at ``p``'s speed. Returns ``qv``, ``y``, and the magnet
-        quantities ``G, h, V, i``. Raises EquilibriumError when none exists: the paper's
-        flux-only law (g_h = 0) holds every flux at gamma0, so it cannot carry a steady
-        aerodynamic load and its gap is indeterminate (physics-notes s.3).
+    def trim(self, p: np.ndarray, Phi: np.ndarray | None = None, integral: bool | None = None) -> dict:
+        """Static (trimmed) equilibrium of the closed loop at ``p``'s speed and gains.
+
+        The vehicle is at rest over a guideway whose mode shapes at the magnets are ``Phi``
+        (K x window modes; default zeros: the rigid approach), with the steady aerodynamic
+        lift and moment of ``p``'s speed (item 4: trimmed start). ``integral`` (default
+        ``Ki > 0``): the PI's integrator holds the flux error at zero.
+
+        Returns ``q`` (vehicle and girder static deflection), ``y`` (with ``z = u / Ki``),
+        ``u`` (steady voltage above V0 the controller supplies), and ``G, h, V, i, e``.
+        Raises EquilibriumError when none exists: with the paper's flux-only law (g_h = 0)
+        and integral action every flux is held at gamma0, so the magnets cannot carry a
+        steady aerodynamic load and the levitation height is indeterminate (physics-notes
+        s.3); the frame is then placed at u_b = theta_b = 0 by convention.
         """
         p = np.asarray(p, dtype=float)
+        lay = self.layout
+        K, n2, nd = lay.n_magnets, lay.n_second, lay.n_deriv
+        Phi = np.zeros((K, lay.n_girder)) if Phi is None else np.asarray(Phi, float)
+        integral = bool(p[3] > 0) if integral is None else integral
+        fix_frame = integral and p[4] == 0.0
+        solver, rf = self._trim_solver(integral, fix_frame)
         guess = self.initial_guess()
-        K = self.layout.n_magnets
-        zero = np.zeros(K)
-        if p[4] == 0.0:
-            qv, y = guess["qv"], guess["y"]
-            Fv, ydot, *_ = (np.asarray(a).ravel() for a in
-                            self.core(qv, np.zeros(4), y, zero, zero, zero, zero, p))
-            if np.max(np.abs(Fv)) > 1e-9 * self.weight_N:
-                raise EquilibriumError(
-                    "no static equilibrium: with controller.gap_gain = 0 (the paper's flux-only "
-                    "law) every flux is held at gamma0, so the magnets cannot carry the steady "
-                    f"aerodynamic load ({Fv[0]:.4g} N, {Fv[1]:.4g} N m unbalanced); run with "
-                    "aero off or gap feedback")
-        else:
-            x0 = np.concatenate([guess["qv"], guess["y"]])
-            x = np.asarray(self._equilibrium_solver(x0, p)).ravel()
-            qv, y = x[:4], x[4:]
-        Fv, ydot, G, h, V, i = (np.asarray(a).ravel() for a in
-                                self.core(qv, np.zeros(4), y, zero, zero, zero, zero, p))
-        bad = (np.max(np.abs(Fv)) > 1e-9 * self.weight_N
-               or np.max(np.abs(ydot[:K])) > 1e-9 * self.gamma0 or np.any(h <= 0))
-        if bad or not np.all(np.isfinite(y)):
+        y0 = guess["y"]
+        nq = n2 - 2 if fix_frame else n2
+        x0 = np.concatenate([guess["q"][n2 - nq:], y0[:K], y0[2 * K:], guess["u"]])
+        x = np.asarray(solver(x0, p, Phi)).ravel()
+        res, F = (np.asarray(a).ravel() for a in rf(x, p, Phi))
+        q = np.concatenate([np.zeros(2), x[:nq]]) if fix_frame else x[:nq]
+        gamma = x[nq:nq + K]
+        rest = x[nq + K:nq + K + nd + lay.n_delay]
+        u = x[nq + K + nd + lay.n_delay:]
+        ki = p[3]
+        z = u / ki if (integral and ki > 0) else np.zeros(K)
+        y = np.concatenate([gamma, z, rest])
+        if fix_frame and max(abs(F[0]), abs(F[1]) / self.params.vehicle.length_m) > 1e-9 * self.weight_N:
             raise EquilibriumError(
-                f"no static equilibrium found at {p[0] * 3.6:g} km/h (unbalanced heave force "
-                f"{Fv[0]:.3g} N, smallest gap {np.min(h):.4g} m): the steady aerodynamic load "
-                "may exceed what the magnets can carry")
-        return dict(qv=qv, y=y, G=G, h=h, V=V, i=i)
+                "no static equilibrium: with controller.gap_gain = 0 (the paper's flux-only "
+                "law) every flux is held at gamma0, so the magnets cannot carry the steady "
+                f"aerodynamic load ({F[0]:.4g} N, {F[1]:.4g} N m unbalanced); run with aero off "
+                "or gap feedback")
+        zK = np.zeros(K)
+        F, ydot, G, h, V, i, e = (np.asarray(a).ravel() for a in self.plant(
+            q, np.zeros(n2), y, Phi, np.zeros_like(Phi), zK, zK, zK, p))
+        bad = (np.max(np.abs(F)) > 1e-8 * self.weight_N
+               or np.max(np.abs(ydot[:K])) > 1e-9 * self.gamma0 or np.any(h <= 0)
+               or (integral and np.max(np.abs(e)) > 1e-9 * self.gamma0))
+        if bad or not np.all(np.isfinite(x)):
+            raise EquilibriumError(
+                f"no static equilibrium found at {p[0] * 3.6:g} km/h (unbalanced force "
+                f"{np.max(np.abs(F)):.3g} N, smallest gap {np.min(h):.4g} m): the steady "
+                "aerodynamic load may exceed what the magnets can carry")
+        return dict(q=q, qv=q[:4], y=y, u=u, G=G, h=h, V=V, i=i, e=e)
+
+    def equilibrium(self, p: np.ndarray) -> dict:
+        """The trimmed start of a run: :meth:`trim` on the rigid approach."""
+        return self.trim(p)

@@ -115,6 +115,11 @@ class Controller:
                          "(0: the paper's law)", 0.0, None)
     gap_rate_gain: float = _f(1.12e3, "A s/m per m", "g_d", "flux reference per m/s of gap "
                               "rate (0: the paper's law)", 0.0, None)
+    kd: float = _f(0.0, "V m s/A", "K_d", "derivative gain on the flux error, filtered by "
+                   "1/(1 + s T_f) (0: no derivative states in the model; Z-N PID rules set it)",
+                   0.0, None)
+    derivative_filter_s: float = _f(1e-3, "s", "T_f", "time constant of the derivative filter",
+                                    0.0, 1.0, lo_open=True)
     loop_delay_s: float = _f(0.002, "s", "tau", "sensor-to-actuator loop delay (the paper "
                              "neglects it, assumption 4)", 0.0, 0.1)
     pade_order: int = _f(1, "-", "-", "order of the Pade approximant of the loop delay", 1, 8)

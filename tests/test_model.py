@@ -76,7 +76,7 @@ def _plant_jacobians(model, x, p):
     xs = ca.SX.sym("x", 2 * n2 + n1)
     z = ca.DM.zeros(K, ng)
     F, g, *_ = model.plant(xs[:n2], xs[n2:2 * n2], xs[2 * n2:], z, z, ca.DM.zeros(K),
-                           ca.DM.zeros(K), p)
+                           ca.DM.zeros(K), ca.DM.zeros(K), p)
     f = ca.Function("f", [xs], [ca.vertcat(F, g)])
     J = ca.Function("J", [xs], [ca.jacobian(ca.vertcat(F, g), xs)])
     return f, np.asarray(J(x))
@@ -135,13 +135,13 @@ def test_gap_sign_physical_and_paper_literal():
         guess = m.initial_guess()
         z = np.zeros(K)
         qv = np.array([1e-3, 0, 0, 0])
-        h = np.asarray(m.core(qv, np.zeros(4), guess["y"], z, z, z, z,
+        h = np.asarray(m.core(qv, np.zeros(4), guess["y"], z, z, z, z, z,
                               m.p_vector(1, aero_on=False))[3]).ravel()
         np.testing.assert_allclose(h - 0.03, sign * 1e-3, rtol=1e-12)
         # girder deflection (down) brings the rail to the magnet: the physical gap closes;
         # paper_literal ignores the girder
         w = np.full(K, 2e-3)
-        h = np.asarray(m.core(np.zeros(4), np.zeros(4), guess["y"], w, z, z, z,
+        h = np.asarray(m.core(np.zeros(4), np.zeros(4), guess["y"], w, z, z, z, z,
                               m.p_vector(1, aero_on=False))[3]).ravel()
         np.testing.assert_allclose(h - 0.03, 0.0 if literal else -2e-3, atol=1e-15)
 
@@ -153,7 +153,7 @@ def test_magnet_force_is_eq5(model):
     y = model.initial_guess()["y"].copy()
     y[:K] *= np.linspace(0.9, 1.1, K)
     z = np.zeros(K)
-    out = model.core(np.zeros(4), np.zeros(4), y, z, z, z, z, model.p_vector(1, aero_on=False))
+    out = model.core(np.zeros(4), np.zeros(4), y, z, z, z, z, z, model.p_vector(1, aero_on=False))
     G, h, i = (np.asarray(out[j]).ravel() for j in (2, 3, 5))
     kappa0 = _weight(p) / K * (0.03 / 25.0) ** 2
     np.testing.assert_allclose(G, kappa0 * (i / h) ** 2, rtol=1e-12)
