@@ -1,0 +1,201 @@
+"""Linearisation of the one model about its trimmed equilibrium, as python-control systems.
+
+The plant is the model with its controller's PI (and D) part removed: the loop is open at
+the voltage command ``u`` (V, added to ``V0``, one per magnet) and its output is the flux
+error ``e = gamma_ref - gamma`` (A/m) the PI acts on, with the gap-feedback reference
+(``g_h``, ``g_d``) and the loop delay (Pade) inside the plant. The matrices are CasADi
+Jacobians of ``Model.plant`` -- the same function the integrators use; nothing here restates
+the physics.
+
+    x' = A x + B u,   [e; h] = C x + D u,   x = [q, q', gamma, x_delay]
+
+The controller closes the loop with *positive* sign, u = C(s) e (eq 7: V = V0 + Kp e + ...),
+so the return ratio in the usual negative-feedback convention is L(s) = -C(s) P(s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import control
+import numpy as np
+
+from .errors import MaglevError
+from .model import CONTROL_INPUTS, Model
+
+__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "pi_controller", "close_loop"]
+
+OPERATING_POINTS = ("approach", "midspan")
+
+
+@dataclass
+class LinearPlant:
+    """The open-loop plant at one operating point.
+
+    ``sys``: :class:`control.StateSpace` with inputs ``u_k`` (V), outputs ``e_k`` (A/m) then
+    ``h_k`` (m). ``x0``: the operating point (``[q, q', gamma, x_delay]``); ``trim``: the
+    model's trim dict; ``K``: number of magnets.
+    """
+
+    sys: control.StateSpace
+    state_names: list[str]
+    input_names: list[str]
+    output_names: list[str]
+    x0: np.ndarray
+    trim: dict
+    speed_kmh: float
+    at: str
+    aero: bool
+    K: int
+    info: dict = field(default_factory=dict)
+
+    @property
+    def A(self) -> np.ndarray:
+        return np.asarray(self.sys.A)
+
+    @property
+    def B(self) -> np.ndarray:
+        return np.asarray(self.sys.B)
+
+    @property
+    def C(self) -> np.ndarray:
+        return np.asarray(self.sys.C)
+
+    @property
+    def D(self) -> np.ndarray:
+        return np.asarray(self.sys.D)
+
+    @property
+    def Ce(self) -> np.ndarray:
+        """Rows of C for the flux errors (the loop's outputs)."""
+        return self.C[:self.K]
+
+    def to_json(self) -> dict:
+        return dict(
+            speed_kmh=self.speed_kmh, at=self.at, aero=self.aero,
+            states=self.state_names, inputs=self.input_names, outputs=self.output_names,
+            A=self.A.tolist(), B=self.B.tolist(), C=self.C.tolist(), D=self.D.tolist(),
+            open_loop_eigenvalues=[[float(z.real), float(z.imag)] for z in np.linalg.eigvals(self.A)],
+            units=dict(states="SI (m, rad, m/s, rad/s, A/m, V)", inputs="V", outputs="A/m, m"),
+            info=self.info)
+
+
+def _mode_shapes_at(model: Model, at: str) -> tuple[np.ndarray, np.ndarray]:
+    """Phi, dPhi of the window for a vehicle parked on the approach or at a midspan."""
+    lay = model.layout
+    K, nm = lay.n_magnets, lay.n_modes
+    Phi = np.zeros((K, lay.n_girder))
+    dPhi = np.zeros((K, lay.n_girder))
+    if at == "approach" or model.params.guideway.model == "rigid":
+        return Phi, dPhi
+    L = model.params.guideway.span_length_m
+    xi = L / 2 + model.offsets                      # vehicle midpoint over span midpoint
+    phi, dphi = model.mode_shapes.map(K)(xi[None, :])
+    Phi[:, :nm] = np.asarray(phi).T
+    dPhi[:, :nm] = np.asarray(dphi).T
+    return Phi, dPhi
+
+
+def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
+              aero: bool | None = None, gains: dict | None = None) -> LinearPlant:
+    """Linearise the open-loop plant about the closed loop's trimmed equilibrium.
+
+    Parameters
+    ----------
+    model : the :class:`~maglev_ctrl.model.Model`
+    speed_kmh : speed (km/h); enters through the steady aerodynamic load and the
+        aerodynamic stiffness dC/dalpha, and through v dPhi/dx in the gap rate
+    at : ``"approach"`` (rigid rail) or ``"midspan"`` (vehicle centred on a girder; the
+        mode shapes are frozen at that position: a quasi-static linearisation)
+    aero : aerodynamic loads on/off (default ``aero.enabled``)
+    gains : overrides of the gap-feedback gains ``gap_gain``, ``gap_rate_gain`` (part of the
+        plant); the PI gains do not enter the plant
+    """
+    if at not in OPERATING_POINTS:
+        raise MaglevError(f"--at = {at!r}: choose one of {', '.join(OPERATING_POINTS)}")
+    if not (0.0 <= speed_kmh <= 2000.0) or not math.isfinite(speed_kmh):
+        raise MaglevError(f"--speed = {speed_kmh!r} is out of range: allowed >= 0 and <= 2000 (km/h)")
+    lay = model.layout
+    K, n2 = lay.n_magnets, lay.n_second
+    p = model.p_vector(speed_kmh, aero_on=aero, gains=gains)
+    Phi, dPhi = _mode_shapes_at(model, at)
+    trim = model.trim(p, Phi, integral=True)
+    # plant states: drop the controller's own states (integrals z, derivative filters)
+    keep_y = np.r_[np.arange(K), 2 * K + lay.n_deriv + np.arange(lay.n_delay)]
+    nx = 2 * n2 + len(keep_y)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", K)
+    y = ca.SX.zeros(lay.n_first)
+    for j, idx in enumerate(keep_y):
+        y[int(idx)] = x[2 * n2 + j]
+    p_open = np.array(p)
+    p_open[[2, 3, 8]] = 0.0                     # Kp = Ki = Kd = 0: the PI is outside
+    zK = np.zeros(K)
+    F, ydot, _, h, _, _, e = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, zK, zK,
+                                         u + trim["u"], p_open)
+    xdot = ca.vertcat(x[n2:2 * n2], F / ca.DM(model.mass_diagonal()), ydot[keep_y.tolist()])
+    out = ca.vertcat(e, h)
+    jac = ca.Function("linearisation", [x, u],
+                      [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(out, x),
+                       ca.jacobian(out, u), xdot, out])
+    x0 = np.concatenate([trim["q"], np.zeros(n2), trim["y"][keep_y]])
+    A, B, C, D, xd0, out0 = (np.asarray(a) for a in jac(x0, np.zeros(K)))
+    if np.max(np.abs(xd0[:n2])) > 0 or not np.allclose(xd0.ravel()[n2:], 0, atol=1e-6):
+        raise MaglevError(f"the operating point is not an equilibrium (max |x'| = "
+                          f"{np.max(np.abs(xd0)):.3g})")
+    qn = lay.second_order_names()
+    yn = lay.first_order_names()
+    states = qn + [f"d{n}" for n in qn] + [yn[int(i)] for i in keep_y]
+    inputs = [f"u_{k + 1}" for k in range(K)]
+    outputs = [f"e_{k + 1}" for k in range(K)] + [f"h_{k + 1}" for k in range(K)]
+    sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
+                     name=f"maglev_{at}_{speed_kmh:g}kmh")
+    info = dict(delay_s=model.params.controller.loop_delay_s, pade_order=lay.pade_order,
+                gap_gain=float(p[4]), gap_rate_gain=float(p[5]),
+                paper_literal=model.params.simulation.paper_literal,
+                trim_gap_m=[float(v) for v in trim["h"]], trim_u_V=[float(v) for v in trim["u"]])
+    return LinearPlant(sys, states, inputs, outputs, x0, trim, float(speed_kmh), at,
+                       bool(p[6]), K, info)
+
+
+def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
+                  tf: float = 1e-3) -> control.StateSpace:
+    """Decentralised PI(D) on every magnet, u_k = (Kp + Ki/s + Kd s/(1 + Tf s)) e_k.
+
+    States per magnet: the integral z_k (when Ki != 0) and the derivative filter (Kd != 0),
+    exactly the controller states of the nonlinear model.
+    """
+    a, b, c = [], [], []
+    if ki:
+        a.append(0.0), b.append(1.0), c.append(ki)
+    if kd:
+        a.append(-1.0 / tf), b.append(1.0 / tf), c.append(-kd / tf)
+    d = kp + (kd / tf if kd else 0.0)
+    n = len(a)
+    I = np.eye(K)
+    if n == 0:
+        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), d * I)
+    Ac = np.kron(I, np.diag(a))
+    Bc = np.kron(I, np.array(b)[:, None])
+    Cc = np.kron(I, np.array(c)[None, :])
+    return control.ss(Ac, Bc, Cc, d * I)
+
+
+def close_loop(plant: LinearPlant, controller: control.StateSpace,
+               channels: list[int] | None = None) -> np.ndarray:
+    """State matrix of the loop closed with ``u = controller(e)`` (positive sign, eq 7).
+
+    ``channels``: magnets whose loop is closed (default all). Returns ``A_cl`` with states
+    ``[plant, controller]``.
+    """
+    K = plant.K
+    A, B, Ce = plant.A, plant.B, plant.Ce
+    Ac, Bc, Cc, Dc = (np.asarray(m) for m in (controller.A, controller.B, controller.C, controller.D))
+    if channels is not None:
+        mask = np.zeros((K, K))
+        for k in channels:
+            mask[k, k] = 1.0
+        B = B @ mask
+    return np.block([[A + B @ Dc @ Ce, B @ Cc], [Bc @ Ce, Ac]])
