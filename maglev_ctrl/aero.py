@@ -48,7 +48,7 @@ def load_table(path: str | Path | None = None) -> AeroTable:
     else:
         source = str(path)
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            text = Path(path).read_text(encoding="utf-8-sig")
         except (OSError, UnicodeDecodeError) as exc:
             raise ParameterError(f"aero.table = '{path}': cannot read: "
                                  f"{getattr(exc, 'strerror', None) or exc}") from None

@@ -3,11 +3,15 @@
     maglev-ctrl simulate --speed KMH [--aero | --no-aero] [--params FILE] [--dt S]
                          [--integrator newmark|idas] [--out DIR]
     maglev-ctrl verify moving-force --speed KMH --force N [--params FILE] [--out DIR]
+    maglev-ctrl linearize [--params FILE] [--speed KMH] [--at approach|midspan] [--out DIR]
+    maglev-ctrl tune [--params FILE] [--rule zn-pi|...] [--speed KMH] [--out DIR]
+                     [--write-params FILE]
     maglev-ctrl params show [--preset paper | --params FILE]
     maglev-ctrl params check FILE
 
 User errors print one line ``maglev-ctrl: error: ...`` and exit 2; magnet-rail contact exits
-3 and Newton non-convergence 4, after writing what was computed.
+3 and Newton non-convergence 4, after writing what was computed; ``tune`` exits 5 when
+Ziegler-Nichols does not apply (the report says why).
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from . import __version__
 from . import parameters as prm
 from .errors import MaglevError, ParameterError
@@ -28,19 +34,41 @@ __all__ = ["main", "build_parser"]
 
 def _atomic_write(path: Path, write) -> None:
     """Write through a temporary file in the same folder, then rename (no half files)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{path}': {exc.strerror or exc}") from None
     try:
         write(tmp)
         os.replace(tmp, path)
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{path}': {exc.strerror or exc}") from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
 
 
+def _output_folder(value: str) -> Path:
+    """Check an --out folder before any work is done (an existing file is refused)."""
+    out = Path(value)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out = '{value}' exists and is not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ParameterError(f"--out = '{value}': '{parent}' is not a folder")
+            break
+    return out
+
+
 def write_json(path: Path, data: dict) -> None:
-    _atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(data, indent=2) + "\n"))
+    """JSON (non-finite numbers as null), atomically."""
+    from .zn_report import json_clean
+
+    text = json.dumps(json_clean(data), indent=2) + "\n"
+    _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def write_netcdf(path: Path, ds) -> None:
@@ -68,9 +96,9 @@ def cmd_simulate(args) -> int:
     from .integrate import simulate
     from .model import Model
 
+    out = _output_folder(args.out)
     model = Model(params)
     run = simulate(model, integrator=args.integrator)
-    out = Path(args.out)
     summary = dict(run.summary)
     summary["assumptions"] = list(prm.NOT_IN_PAPER)
     summary["errata_applied"] = list(prm.PAPER_ERRATA)
@@ -96,13 +124,96 @@ def cmd_verify_moving_force(args) -> int:
     from .model import Model
     from .verify import moving_force
 
+    out = _output_folder(args.out)
     ds = moving_force(Model(params), params.simulation.speed_kmh, args.force)
-    out = Path(args.out)
     write_netcdf(out / "moving_force.nc", ds)
     print(f"span 1 under {args.force:g} N at {args.speed:g} km/h: peak midspan deflection "
           f"{float(abs(ds.midspan_deflection).max()) * 1e3:.4f} mm; max difference to the closed "
           f"form {ds.attrs['max_error_rel_peak'] * 100:.3f} % of the peak")
     print(f"  wrote {out / 'moving_force.nc'}")
+    return 0
+
+
+def cmd_linearize(args) -> int:
+    params = _load_params(args)
+    from .linearise import linearize
+    from .model import Model
+
+    speed = 0.0 if args.speed is None else args.speed
+    out = _output_folder(args.out)
+    plant = linearize(Model(params), speed, args.at, aero=args.aero)
+    write_json(out / "linear.json", plant.to_json())
+    ev = np.linalg.eigvals(plant.A)
+    print(f"linearised at {speed:g} km/h ({args.at}): {plant.A.shape[0]} states, "
+          f"{plant.K} inputs u_k (V), outputs e_k (A/m) and h_k (m); "
+          f"{int(np.sum(ev.real > 1e-9))} open-loop eigenvalues with Re > 0 "
+          f"(max {ev.real.max():.4g} 1/s)")
+    print(f"  wrote {out / 'linear.json'}")
+    return 0
+
+
+def cmd_tune(args) -> int:
+    params = _load_params(args)
+    from tqdm import tqdm
+
+    from . import zn_report
+    from .tune import RULES, Loop
+
+    if args.rule not in RULES:
+        raise ParameterError(f"--rule = {args.rule!r} does not exist: choose one of "
+                             + ", ".join(RULES))
+    c = params.controller
+    if args.channel is not None:
+        if not 1 <= args.channel <= params.vehicle.n_magnets:
+            raise ParameterError(f"--channel = {args.channel} is out of range: allowed 1 to "
+                                 f"{params.vehicle.n_magnets}")
+        loop = Loop((args.channel - 1,), (c.kp, c.ki, c.kd),
+                    f"flux-error PI of eq 7 on magnet {args.channel} alone, the others closed "
+                    f"with Kp = {c.kp:g}, Ki = {c.ki:g}")
+    else:
+        loop = Loop()
+    speed = 0.0 if args.speed is None else args.speed
+    check = None if args.no_check else args.check_speed
+    out = _output_folder(args.out)
+    bar = tqdm(total=6, desc="tune", unit="stage", leave=False, disable=None)
+
+    def progress(msg):
+        bar.set_postfix_str(msg)
+        bar.update(1)
+
+    t = zn_report.tune(params, args.rule, speed, args.at, loop, check, not args.check_no_aero,
+                       progress=progress)
+    bar.close()
+    try:
+        zn_report.write(t, out)
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{out}': {exc.strerror or exc}") from None
+    up = t.ultimate
+    print(f"loop: {loop.name}")
+    print(f"  crossings (Kp): " + ", ".join(f"{cr.gain:.4g} ({cr.kind}, {cr.omega:.4g} rad/s)"
+                                            for cr in up.crossings))
+    if up.applicable:
+        g = t.gains
+        print(f"  K_cr = {up.K_cr:.5g} V m/A, T_cr = {up.T_cr * 1e3:.4g} ms -> {t.rule}: Kp = "
+              f"{g['kp']:.5g}, Ki = {g['ki']:.5g}, Kd = {g['kd']:.5g}")
+        m = t.margins
+        print(f"  closed-loop max Re {m.max_real_eig:.4g} 1/s; gain margins {m.gm_lower:.3g} / "
+              f"{m.gm_upper:.3g}, phase margin {m.pm_deg:.3g} deg, delay margin "
+              f"{m.delay_margin_s * 1e3:.3g} ms, Ms {m.ms:.3g}")
+        if t.nonlinear:
+            n = t.nonlinear
+            print(f"  nonlinear check at {n['speed_kmh']:g} km/h: gap {n['gap_min'] * 1e3:.2f}-"
+                  f"{n['gap_max'] * 1e3:.2f} mm: {'passed' if n['passed'] else 'FAILED'}")
+    else:
+        print(f"  Ziegler-Nichols does not apply: {up.reason}")
+    print(f"  wrote {out / 'zn.json'} and {out / 'zn_report.md'}")
+    if args.write_params:
+        path = Path(args.write_params)
+        text = prm.dumps(t.tuned_params())
+        _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+        print(f"  wrote {path} with the tuned gains")
+    if not up.applicable:
+        return 5
     return 0
 
 
@@ -153,6 +264,33 @@ def build_parser() -> argparse.ArgumentParser:
     mf.add_argument("--dt", type=float, default=None, help="time step, s")
     mf.add_argument("--out", default="out/verify", help="output folder")
     mf.set_defaults(func=cmd_verify_moving_force)
+
+    li = sub.add_parser("linearize", help="linearise the plant about its trimmed equilibrium")
+    li.add_argument("--params", help="parameter TOML file")
+    li.add_argument("--speed", type=float, default=None, help="speed, km/h (default 0)")
+    li.add_argument("--at", choices=("approach", "midspan"), default="approach")
+    g = li.add_mutually_exclusive_group()
+    g.add_argument("--aero", dest="aero", action="store_true", default=None)
+    g.add_argument("--no-aero", dest="aero", action="store_false")
+    li.add_argument("--out", default="out/linearize", help="output folder")
+    li.set_defaults(func=cmd_linearize)
+
+    tu = sub.add_parser("tune", help="Ziegler-Nichols tuning with verification and report")
+    tu.add_argument("--params", help="parameter TOML file")
+    tu.add_argument("--rule", default="zn-pi",
+                    help="zn-pi (the paper's), zn-p, zn-pid, zn-some-overshoot, "
+                         "zn-no-overshoot, tyreus-luyben, tyreus-luyben-pid")
+    tu.add_argument("--speed", type=float, default=None, help="operating speed, km/h (default 0)")
+    tu.add_argument("--at", choices=("approach", "midspan"), default="approach")
+    tu.add_argument("--channel", type=int, default=None,
+                    help="tune one magnet's loop (1..K), the others closed with the params' gains")
+    tu.add_argument("--check-speed", type=float, default=300.0,
+                    help="speed of the nonlinear verification run, km/h (default 300)")
+    tu.add_argument("--check-no-aero", action="store_true", help="verification run without aero")
+    tu.add_argument("--no-check", action="store_true", help="skip the nonlinear verification run")
+    tu.add_argument("--out", default="out/tune", help="output folder")
+    tu.add_argument("--write-params", help="write a parameter file with the tuned gains")
+    tu.set_defaults(func=cmd_tune)
 
     pa = sub.add_parser("params", help="show or check parameter files")
     psub = pa.add_subparsers(dest="action", required=True, parser_class=_Parser)

@@ -90,7 +90,7 @@ class HermiteProfile:
     """Fast numerical evaluation of a profile Function: cubic Hermite on a fine grid.
 
     The profile and its slope are evaluated once, by ``fun``, on a grid of spacing
-    ``spacing`` (default: 1/50 of the shortest wavelength) over ``[x_lo, x_hi]``; between
+    ``spacing`` (the model uses 1/50 of the shortest wavelength) over ``[x_lo, x_hi]``; between
     grid points the cubic Hermite interpolant is exact to about (k h)^4 / 384 of the
     amplitude (6.5e-7 for 50 points per wavelength), its slope to about (k h)^3 / 72.
     Outside the grid the end values are held.

@@ -114,5 +114,6 @@ def moving_force(model: Model, speed_kmh: float, force_N: float, dt: float | Non
                    modes=int(nm), exit_time_s=float(L / v)))
     err = float(np.max(np.abs(ds.midspan_deflection - exact)))
     ds.attrs["max_error_m"] = err
-    ds.attrs["max_error_rel_peak"] = err / float(np.max(np.abs(exact)))
+    peak = float(np.max(np.abs(exact)))
+    ds.attrs["max_error_rel_peak"] = err / peak if peak > 0 else (0.0 if err == 0 else math.inf)
     return ds
