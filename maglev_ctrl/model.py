@@ -37,6 +37,7 @@ from functools import cached_property
 import casadi as ca
 import control
 import numpy as np
+import scipy.linalg
 
 from . import aero as aero_mod
 from . import irregularity as irr
@@ -155,7 +156,11 @@ class Model:
         if self.layout.pade_order:
             num, den = control.pade(c.loop_delay_s, c.pade_order)
             ss = control.tf2ss(control.tf(num, den))
-            self.delay_ss = (np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C), np.asarray(ss.D))
+            # balance the companion form (its entries span tau^-n): same transfer function,
+            # states of comparable size, a well-conditioned Newton matrix
+            A_, T = scipy.linalg.matrix_balance(np.asarray(ss.A), permute=False)
+            Ti = np.linalg.inv(T)
+            self.delay_ss = (A_, Ti @ np.asarray(ss.B), np.asarray(ss.C) @ T, np.asarray(ss.D))
         else:
             self.delay_ss = None
         self.mode_shapes = mode_shape_function(L, g.modes_per_span)

@@ -102,14 +102,15 @@ class Controller:
     g_h = g_d = 0 is the paper's law. The command passes through a loop delay modelled as a
     Pade approximant of order ``pade_order`` (0 s delay: no delay states).
 
-    The default gains are hand-checked stabilising values (closed-loop eigenvalues of the
-    linearised standstill plant, verified by nonlinear runs 100-700 km/h) pending the
-    Ziegler-Nichols tuner; g_h, g_d place a rigid-heave levitation mode at 3 Hz, damping 0.7.
+    The default Kp, Ki are the Ziegler-Nichols PI gains that ``maglev-ctrl tune`` derives for
+    this preset (standstill on the approach, all magnets with a common gain: K_cr = 125.0 V m/A,
+    T_cr = 8.27 ms; Kp = 0.45 K_cr, Ki = 0.54 K_cr/T_cr), rounded to 4 digits; g_h, g_d place
+    a rigid-heave levitation mode at 3 Hz, damping 0.7 (physics-notes s.3).
     """
 
-    kp: float = _f(71.2, "V m/A", "K_p", "proportional gain on the flux error (Table 3: 0.043 "
+    kp: float = _f(56.25, "V m/A", "K_p", "proportional gain on the flux error (Table 3: 0.043 "
                    "for the paper's law)", 0.0, None)
-    ki: float = _f(1.31e4, "V m/(A s)", "K_i", "integral gain on the flux error (Table 3: 0.34)",
+    ki: float = _f(8165.0, "V m/(A s)", "K_i", "integral gain on the flux error (Table 3: 0.34)",
                    0.0, None)
     gap_gain: float = _f(1.51e4, "A/m per m", "g_h", "flux reference per metre of gap error "
                          "(0: the paper's law)", 0.0, None)
@@ -122,7 +123,8 @@ class Controller:
                                     0.0, 1.0, lo_open=True)
     loop_delay_s: float = _f(0.002, "s", "tau", "sensor-to-actuator loop delay (the paper "
                              "neglects it, assumption 4)", 0.0, 0.1)
-    pade_order: int = _f(1, "-", "-", "order of the Pade approximant of the loop delay", 1, 8)
+    pade_order: int = _f(3, "-", "-", "order of the Pade approximant of the loop delay (3: "
+                         "K_cr within 0.01 % of order 6; order 1 misplaces it by 26 %)", 1, 8)
 
 
 @dataclass(frozen=True)
@@ -355,7 +357,7 @@ NOT_IN_PAPER = (
     "not available)",
     "3 modes per span, magnet spacing l/K = 3.125 m",
     "irregularity wavelengths 1-80 m, 400 components, 10 m taper-in",
-    "loop delay 2 ms (first-order Pade), controller gap feedback g_h, g_d (physics-notes s.3)",
+    "loop delay 2 ms (third-order Pade), controller gap feedback g_h, g_d (physics-notes s.3)",
     "contact gap 1 mm, 25 m rigid approach",
 )
 

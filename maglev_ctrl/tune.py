@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
+from scipy.optimize import brentq
 
 from .errors import MaglevError
 from .linearise import LinearPlant, close_loop, pi_controller
@@ -135,6 +136,16 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
             if hi / lo - 1 < 1e-10:
                 break
         k = math.sqrt(lo * hi)
+        # refine to the exact axis crossing: the real part of the eigenvalue that crosses
+        m = min(int(c_lo), int(counts[i + 1]))
+
+        def re_m(kk, m=m):
+            return float(np.sort(eig_fun(kk).real)[::-1][m])
+
+        a_, b_ = ks[i], ks[i + 1]
+        ga, gb = re_m(a_), re_m(b_)
+        if ga * gb < 0:
+            k = brentq(re_m, a_, b_, xtol=1e-14 * b_, rtol=1e-13, maxiter=200)
         ev = eig_fun(k)
         # the eigenvalue nearest the axis among those that moved across
         j = int(np.argmin(np.abs(ev.real)))

@@ -93,9 +93,8 @@ def assumptions(params: prm.Parameters, plant: LinearPlant) -> list[str]:
         "the positive loop sign of eq 7 (V = V0 + Kp e + ...) is taken into account: "
         "L = -C P, critical point -1",
     ]
-    if params.controller.kd or True:
-        out.append(f"derivative (when a PID rule is used) filtered with T_f = "
-                   f"{c.derivative_filter_s:g} s")
+    out.append(f"a derivative term (PID rules only) is filtered, Kd s / (1 + T_f s), T_f = "
+               f"{c.derivative_filter_s:g} s, in the linear loop and the nonlinear model alike")
     if params.simulation.paper_literal:
         out.append("paper_literal: eq 8 gap sign, aero on the frame, no girder deflection in the gap")
     return out
@@ -214,6 +213,9 @@ def paper_comparison(params: prm.Parameters, design: Tuning | None = None) -> li
     if design is not None and design.gains:
         rows.append(dict(
             case="this design (gap feedback + loop delay), " + design.rule,
+            crossings=[c.to_json() for c in design.ultimate.crossings],
+            stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None]
+                            for w in design.ultimate.windows],
             K_cr=design.ultimate.K_cr, T_cr=design.ultimate.T_cr, applicable=True,
             table3_max_real_eig=float(closed_loop_eigenvalues(design.plant, design.loop, 0.043,
                                                               0.34).real.max()),

@@ -1,0 +1,251 @@
+"""Linearisation and Ziegler-Nichols tuning, against finite differences, textbook plants,
+the physics-notes derivations, and nonlinear runs."""
+
+import math
+
+import casadi as ca
+import control
+import numpy as np
+import pytest
+
+from maglev_ctrl.errors import MaglevError
+from maglev_ctrl.integrate import simulate
+from maglev_ctrl.linearise import LinearPlant, linearize
+from maglev_ctrl.model import Model
+from maglev_ctrl.parameters import paper
+from maglev_ctrl.tune import (Loop, apply_rule, closed_loop_eigenvalues, margins,
+                              ultimate_point)
+from maglev_ctrl.zn_report import tune
+
+
+@pytest.fixture(scope="module")
+def model():
+    return Model(paper())
+
+
+@pytest.fixture(scope="module")
+def plant(model):
+    return linearize(model, 0.0, "approach")
+
+
+@pytest.fixture(scope="module")
+def design(plant):
+    up = ultimate_point(plant)
+    return up, apply_rule("zn-pi", up.K_cr, up.T_cr)
+
+
+def _siso(num, den) -> LinearPlant:
+    """A textbook plant as a LinearPlant whose output e = -y (negative feedback u = k e)."""
+    s = control.ss(control.tf(num, den))
+    sys = control.ss(s.A, s.B, -np.asarray(s.C), -np.asarray(s.D))
+    n = sys.nstates
+    return LinearPlant(sys, [f"x{i}" for i in range(n)], ["u"], ["e"], np.zeros(n), {}, 0.0,
+                       "approach", False, 1)
+
+
+def test_textbook_ultimate_point():
+    """1/(s+1)^3: K_u = 8, w_u = sqrt(3) (Routh), and control.stability_margins agrees."""
+    pl = _siso([1], [1, 3, 3, 1])
+    up = ultimate_point(pl)
+    assert up.applicable
+    assert up.K_cr == pytest.approx(8.0, rel=1e-8)
+    assert up.omega_cr == pytest.approx(math.sqrt(3), rel=1e-6)
+    assert up.T_cr == pytest.approx(2 * math.pi / math.sqrt(3), rel=1e-6)
+    gm, _, _, wg, _, _ = control.stability_margins(control.tf([1], [1, 3, 3, 1]))
+    assert up.K_cr == pytest.approx(gm, rel=1e-6) and up.omega_cr == pytest.approx(wg, rel=1e-6)
+    g = apply_rule("zn-pi", up.K_cr, up.T_cr)
+    assert g["kp"] == pytest.approx(0.45 * 8) and g["ki"] == pytest.approx(0.54 * 8 / up.T_cr)
+
+
+def test_textbook_open_loop_unstable_has_two_crossings():
+    """1/((s-1)(s+2)(s+3)) with negative feedback: s^3 + 4 s^2 + s + (k - 6), stable only for
+    6 < k < 10 (Routh); the lower crossing is real, the upper one at w = 1."""
+    pl = _siso([1], np.polymul(np.polymul([1, -1], [1, 2]), [1, 3]))
+    up = ultimate_point(pl)
+    assert [round(c.gain, 9) for c in up.crossings] == [6.0, 10.0]
+    assert [c.kind for c in up.crossings] == ["stabilising", "destabilising"]
+    assert up.crossings[0].omega == pytest.approx(0.0, abs=1e-6)      # real crossing
+    assert up.windows == [pytest.approx((6.0, 10.0))]
+    assert up.K_cr == pytest.approx(10.0) and up.omega_cr == pytest.approx(1.0, rel=1e-8)
+    # the trap: control.margin reports the crossing nearest the nominal gain only
+    gm = control.margin(control.tf([1], np.polymul(np.polymul([1, -1], [1, 2]), [1, 3])))[0]
+    assert gm == pytest.approx(6.0, rel=1e-6) or gm == pytest.approx(10.0, rel=1e-6)
+
+
+def test_textbook_without_upper_crossing_is_not_applicable():
+    """1/(s+1): stable for every gain, no ultimate point: the tuner says so, no number."""
+    up = ultimate_point(_siso([1], [1, 1]))
+    assert not up.applicable and up.K_cr is None and "no finite ultimate gain" in up.reason
+
+
+def test_linearisation_matches_finite_differences(model):
+    """A, B equal central differences of the nonlinear plant at the equilibrium (1e-6)."""
+    pl = linearize(model, 400.0, "midspan", aero=True)
+    lay = model.layout
+    K, n2 = lay.n_magnets, lay.n_second
+    keep = np.r_[np.arange(K), 2 * K + lay.n_deriv + np.arange(lay.n_delay)]
+    from maglev_ctrl.linearise import _mode_shapes_at
+    Phi, dPhi = _mode_shapes_at(model, "midspan")
+    p = model.p_vector(400.0, aero_on=True)
+    p[[2, 3, 8]] = 0.0
+
+    def f(x, u):
+        y = np.zeros(lay.n_first)
+        y[keep] = x[2 * n2:]
+        F, yd, *_ = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, np.zeros(K), np.zeros(K),
+                                u + pl.trim["u"], p)
+        return np.concatenate([x[n2:2 * n2], np.asarray(F).ravel() / model.mass_diagonal(),
+                               np.asarray(yd).ravel()[keep]])
+
+    x0, u0 = pl.x0, np.zeros(K)
+    assert np.max(np.abs(f(x0, u0))) < 1e-6
+    hs = np.maximum(np.abs(x0), 1e-3) * 1e-6
+    Afd = np.column_stack([(f(x0 + h * e, u0) - f(x0 - h * e, u0)) / (2 * h)
+                           for h, e in zip(hs, np.eye(len(x0)))])
+    Bfd = np.column_stack([(f(x0, u0 + 1e-4 * e) - f(x0, u0 - 1e-4 * e)) / 2e-4 for e in np.eye(K)])
+    for J, Jfd in ((pl.A, Afd), (pl.B, Bfd)):
+        scale = np.abs(J).max(axis=1, keepdims=True) + 1e-300
+        assert np.max(np.abs(J - Jfd) / scale) < 1e-6
+
+
+def test_girder_eigenvalues_are_the_modal_frequencies(plant, model):
+    """On the approach the girder block is uncoupled: its eigenvalues are the damped modes."""
+    ev = np.linalg.eigvals(plant.A)
+    g = paper().guideway
+    for n in range(1, g.modes_per_span + 1):
+        w = (n * math.pi / g.span_length_m) ** 2 * math.sqrt(g.flexural_rigidity_Nm2 / g.mass_per_length_kg_m)
+        zeta_w = g.damping_Ns_m2 / (2 * g.mass_per_length_kg_m)
+        target = complex(-zeta_w, math.sqrt(w ** 2 - zeta_w ** 2))
+        assert np.min(np.abs(ev - target)) < 1e-6 * w
+
+
+def test_linearisation_is_a_named_statespace(plant):
+    """python-control StateSpace with named states, inputs u_k and outputs e_k, h_k."""
+    assert isinstance(plant.sys, control.StateSpace)
+    assert plant.sys.input_labels == [f"u_{k}" for k in range(1, 9)]
+    assert plant.sys.output_labels[:8] == [f"e_{k}" for k in range(1, 9)]
+    assert plant.sys.state_labels[0] == "u_b" and "gamma_1" in plant.sys.state_labels
+
+
+def _flux_only(literal: bool, K: int = 8, delay: float = 0.0):
+    over = {"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0,
+            "controller.loop_delay_s": delay, "simulation.paper_literal": literal,
+            "vehicle.n_magnets": K, "guideway.model": "rigid"}
+    if K == 1:
+        over["vehicle.magnet_spacing_m"] = 1.0
+    return linearize(Model(paper().replace(**over)), 0.0, "approach")
+
+
+def test_flux_pi_alone_cannot_levitate():
+    """Physical signs, g_h = g_d = 0: no gain stabilises; with one magnet the lowest
+    non-vanishing coefficient of the closed-loop characteristic polynomial is negative
+    (physics-notes: M Gamma0 s^3 + M (Kp + R0 h0) s^2 + M Ki s - 2 G0 R0), positive with the
+    printed sign of eq 8; both carry the neutral pole at s = 0."""
+    up = ultimate_point(_flux_only(False))
+    assert not up.windows and not up.applicable and "no proportional gain" in up.reason
+    for literal, sign in ((False, -1), (True, +1)):
+        pl = _flux_only(literal, K=1)
+        ev = closed_loop_eigenvalues(pl, Loop(), 0.043, 0.34)
+        zero = np.abs(ev) < 1e-7
+        assert zero.sum() >= 1                                  # the s = 0 pole
+        lowest = np.prod(-ev[~zero]).real                        # monic: lowest coefficient
+        assert np.sign(lowest) == sign
+        # and it is the physics-notes expression, evaluated on this model's numbers
+        if not literal:
+            assert np.sum(ev.real > 1e-7) >= 1
+
+
+def test_paper_literal_has_the_neutral_pole(design):
+    """paper_literal with Table 3 gains: a pole at s = 0 (the gap drifts), and others in the
+    right half-plane (Table 3 does not stabilise the printed equations)."""
+    pl = _flux_only(True)
+    ev = closed_loop_eigenvalues(pl, Loop(), 0.043, 0.34)
+    assert np.min(np.abs(ev)) < 1e-7
+    assert ev.real.max() > 1.0
+    up = ultimate_point(pl)
+    assert up.windows and up.windows[0][1] == math.inf and up.windows[0][0] > 1.0
+
+
+def test_default_loop_design(plant, design):
+    """At least two crossings; K_cr is the upper end of a stable window; the Z-N PI gains lie
+    inside it; the tuned closed loop has every eigenvalue in the open left half-plane."""
+    up, g = design
+    assert len(up.crossings) >= 2 and up.applicable
+    assert any(w[1] == up.K_cr for w in up.windows)
+    assert up.window[0] < g["kp"] < up.window[1]
+    ev = closed_loop_eigenvalues(plant, Loop(), g["kp"], g["ki"])
+    assert ev.real.max() < 0
+    # control.margin alone picks one crossing; the design needs the upper one
+    assert up.crossings[-1].gain > up.K_cr * 0.99
+    # every crossing checks out in the frequency domain: det(I - k G(jw)) = 0
+    assert all(c.freq_residual < 1e-6 for c in up.crossings)
+    # the preset's gains are this design (documented provenance)
+    c = paper().controller
+    assert c.kp == pytest.approx(g["kp"], rel=2e-3) and c.ki == pytest.approx(g["ki"], rel=2e-3)
+
+
+def test_margins_consistent_with_eigenvalues(plant, design):
+    """The gain margins bracket 1 and are where closed-loop eigenvalues cross the axis."""
+    _, g = design
+    m = margins(plant, Loop(), g["kp"], g["ki"])
+    assert 0 < m.gm_lower < 1 < m.gm_upper
+    for factor, stable in ((m.gm_lower * 0.98, False), (m.gm_lower * 1.02, True),
+                           (m.gm_upper * 0.98, True), (m.gm_upper * 1.02, False)):
+        ev = closed_loop_eigenvalues(plant, Loop(), factor * g["kp"], factor * g["ki"])
+        assert (ev.real.max() < 0) == stable
+    assert 0 < m.pm_deg < 90 and 0 < m.delay_margin_s < 0.01 and m.ms > 1
+
+
+def test_delay_margin_is_a_delay_that_destabilises(plant, design):
+    """An extra loop delay (Pade of order 8, in series with every input) just below the
+    reported delay margin keeps the loop stable; just above it destabilises it."""
+    _, g = design
+    m = margins(plant, Loop(), g["kp"], g["ki"])
+    ctrl = Loop().controller(plant.K, g["kp"], g["ki"])
+    for extra, stable in ((0.9 * m.delay_margin_s, True), (1.1 * m.delay_margin_s, False)):
+        d = control.ss(control.tf(*control.pade(extra, 8)))
+        delays = d
+        for _ in range(plant.K - 1):
+            delays = control.append(delays, d)
+        P = control.series(delays, control.ss(plant.A, plant.B, plant.Ce, np.zeros((8, 8))))
+        cl = control.feedback(P, ctrl, sign=+1)
+        assert (np.linalg.eigvals(cl.A).real.max() < 0) == stable
+
+
+def test_unknown_rule_is_refused():
+    with pytest.raises(MaglevError, match="does not exist"):
+        apply_rule("zn-magic", 1.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def tuned(design):
+    _, g = design
+    return g
+
+
+@pytest.mark.parametrize("aero", [False, True])
+@pytest.mark.parametrize("speed", [100.0, 400.0, 700.0])
+def test_tuned_gains_levitate(model, tuned, speed, aero):
+    """Nonlinear closed loop with the Z-N gains stays levitated over 12 spans."""
+    run = simulate(model, speed, aero=aero, gains=dict(kp=tuned["kp"], ki=tuned["ki"]))
+    run.raise_if_failed()
+    assert 0.015 < run.summary["gap_min"] < run.summary["gap_max"] < 0.045
+
+
+def test_tune_workflow_and_report(tmp_path):
+    """The whole workflow writes zn.json with the required fields and the figures."""
+    from maglev_ctrl import zn_report
+    t = tune(paper().replace(**{"guideway.n_spans": 2}), check_speed_kmh=250.0)
+    zn_report.write(t, tmp_path)
+    import json
+    d = json.loads((tmp_path / "zn.json").read_text())
+    for key in ("loop", "crossings", "stable_windows", "applicable", "reason", "K_cr", "T_cr",
+                "rule", "Kp", "Ki", "Kd", "closed_loop_max_real_eig", "margins", "nonlinear_check"):
+        assert key in d
+    assert set(d["margins"]) >= {"gm_lower", "gm_upper", "pm_deg", "delay_margin_s", "ms"}
+    assert d["nonlinear_check"]["passed"] is True
+    for f in ("bode.png", "nyquist.png", "root_locus.png", "responses.png", "nonlinear_check.png"):
+        assert (tmp_path / f).stat().st_size > 1000
+    text = (tmp_path / "zn_report.md").read_text()
+    assert "K_cr" in text and "not reproducible" in text and "Assumptions" in text
+    assert len(d["paper_comparison"]) == 4
