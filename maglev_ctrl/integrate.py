@@ -260,12 +260,39 @@ class RunResult:
         return self
 
 
+_shared: dict[str, NewmarkIntegrator] = {}
+
+
 def newmark_for(model: Model) -> NewmarkIntegrator:
-    """The Newmark integrator of a model, built on first use and kept with the model."""
+    """The Newmark integrator of a model, built on first use and kept with the model.
+
+    Models whose parameters differ only in what the step receives as inputs or forcing (the
+    irregularity profile and seed, the speed, the step, the gains) share one integrator, so
+    a sweep over speeds or seeds builds the step Function once per process.
+    """
     nw = model.__dict__.get("_newmark")
     if nw is None:
-        nw = model.__dict__["_newmark"] = NewmarkIntegrator.for_model(model)
+        key = structural_key(model.params)
+        nw = _shared.get(key)
+        if nw is None:
+            nw = _shared[key] = NewmarkIntegrator.for_model(model)
+        model.__dict__["_newmark"] = nw
     return nw
+
+
+def structural_key(params) -> str:
+    """The parameters that shape the step Function, as text (irregularity, speed, dt and
+    gains removed: they reach the step as inputs)."""
+    from .parameters import Irregularity, dumps
+
+    c = params.controller
+    neutral = params.replace(
+        irregularity=Irregularity(),
+        **{"simulation.speed_kmh": 300.0, "simulation.dt_s": 1e-3,
+           "simulation.unbalanced_tol": 1e-6, "controller.kp": 1.0, "controller.ki": 1.0,
+           "controller.kd": 1.0 if c.kd > 0 else 0.0, "controller.gap_gain": 1.0,
+           "controller.gap_rate_gain": 1.0, "aero.enabled": True})
+    return dumps(neutral)
 
 
 def simulate(model: Model, speed_kmh: float | None = None, aero: bool | None = None,
