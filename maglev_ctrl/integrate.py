@@ -219,10 +219,18 @@ class NewmarkIntegrator:
         return ca.Function("newmark_step", [Xm, fm, pm], [X1, ca.vertcat(count, norm), outm],
                            ["X", "f", "p"], ["X1", "diag", "out"])
 
+    @cached_property
+    def step_fast(self) -> ca.Function:
+        """:attr:`step` compiled to machine code (CasADi C code generation + gcc -O2), or
+        :attr:`step` itself when compilation is off (``MAGLEV_CTRL_COMPILE=0``) or fails."""
+        from .codegen import compiled
+
+        return compiled(self.step)
+
     def accumulated(self, n: int) -> ca.Function:
-        """``n`` steps in one call (``mapaccum``), cached by ``n``."""
+        """``n`` steps in one call (``mapaccum`` over :attr:`step_fast`), cached by ``n``."""
         if n not in self._accum:
-            self._accum[n] = self.step.mapaccum(f"newmark_{n}", n, [0], [0])
+            self._accum[n] = self.step_fast.mapaccum(f"newmark_{n}", n, [0], [0])
         return self._accum[n]
 
     def run_steps(self, X0: np.ndarray, f: np.ndarray, p: np.ndarray):

@@ -1,0 +1,88 @@
+"""Compile CasADi Functions to machine code once, and reuse the result across processes.
+
+:func:`compiled` generates C for a Function (CasADi's code generator), compiles it with the
+system C compiler (``cc``/``gcc``, ``-O2``) into a shared library kept in a cache folder
+keyed by a hash of the generated source, and loads it back with ``casadi.external``. The
+compiled Function computes the same numbers as the virtual machine (checked by
+``tests/test_codegen.py``), about twice as fast for the Newmark step.
+
+Environment: ``MAGLEV_CTRL_COMPILE=0`` turns compilation off (the virtual machine is used);
+``MAGLEV_CTRL_CACHE`` sets the cache folder (default ``~/.cache/maglev_ctrl``). When no
+compiler is found or compilation fails, a warning is issued once and the Function is used
+as it is: slower, never different.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+__all__ = ["compiled", "cache_dir"]
+
+_loaded: dict[str, ca.Function] = {}
+_warned = False
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("MAGLEV_CTRL_CACHE", Path.home() / ".cache" / "maglev_ctrl"))
+
+
+def _compiler() -> str | None:
+    for cc in (os.environ.get("CC"), "cc", "gcc"):
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+def compiled(fun: ca.Function) -> ca.Function:
+    """``fun`` as a compiled external Function (same name, inputs and outputs)."""
+    global _warned
+    if os.environ.get("MAGLEV_CTRL_COMPILE", "1") == "0":
+        return fun
+    cc = _compiler()
+    if cc is None:
+        if not _warned:
+            warnings.warn("no C compiler found: CasADi Functions run in the virtual machine", stacklevel=2)
+            _warned = True
+        return fun
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / f"{fun.name()}.c"
+        gen = ca.CodeGenerator(src.name, {"with_header": False})
+        gen.add(fun)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+        code = src.read_text()
+        key = hashlib.sha256((code + cc).encode()).hexdigest()[:20]
+        if key in _loaded:
+            return _loaded[key]
+        folder = cache_dir()
+        lib = folder / f"{fun.name()}_{key}.so"
+        if not lib.exists():
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                out = Path(tmp) / "lib.so"
+                subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(src), "-lm"],
+                               check=True, capture_output=True, timeout=600)
+                part = folder / f".{lib.name}.{os.getpid()}.tmp"
+                shutil.copyfile(out, part)
+                os.replace(part, lib)        # atomic: concurrent builders agree
+            except (OSError, subprocess.SubprocessError) as exc:
+                if not _warned:
+                    warnings.warn(f"compiling {fun.name()} failed ({exc}); using the CasADi "
+                                  "virtual machine", stacklevel=2)
+                    _warned = True
+                return fun
+    ext = ca.external(fun.name(), str(lib))
+    _loaded[key] = ext
+    return ext
