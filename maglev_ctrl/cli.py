@@ -217,6 +217,26 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_study_paper(args) -> int:
+    params = _load_params(args)
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers = {args.workers} is out of range: allowed >= 1")
+    if args.dt is not None:
+        params = params.replace(**{"simulation.dt_s": args.dt})
+    out = _output_folder(args.out)
+    from .study import paper_study
+
+    res = paper_study(params, out, quick=args.quick, workers=args.workers,
+                      scheduler=args.scheduler, progress=not args.no_progress)
+    print(f"paper study ({'quick' if args.quick else 'full grid'}) in {res.timings['total_s']:.1f} s:")
+    for v in res.verdicts:
+        print(f"  claim {v['claim']}: {'holds' if v['holds'] else 'does not hold'} -- {v['text']}")
+    if res.failed:
+        print(f"  {len(res.failed)} runs failed (listed in report.md)")
+    print(f"  wrote {out / 'report.md'}, {out / 'sweep.nc'}, figures and {out / 'zn_report.md'}")
+    return 0
+
+
 def cmd_params_show(args) -> int:
     sys.stdout.write(prm.dumps(_load_params(args)))
     return 0
@@ -291,6 +311,19 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--out", default="out/tune", help="output folder")
     tu.add_argument("--write-params", help="write a parameter file with the tuned gains")
     tu.set_defaults(func=cmd_tune)
+
+    st = sub.add_parser("study", help="studies of the paper")
+    ssub = st.add_subparsers(dest="study", required=True, parser_class=_Parser)
+    sp = ssub.add_parser("paper", help="the paper's numerical example: tune, sweep 100-700 "
+                                       "km/h aero on/off, Figs. 5-7, verdicts on its claims")
+    sp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
+    sp.add_argument("--out", default="out/paper", help="output folder")
+    sp.add_argument("--quick", action="store_true", help="coarse grid (100 km/h steps)")
+    sp.add_argument("--dt", type=float, default=None, help="time step, s (default 1e-3)")
+    sp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    sp.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    sp.set_defaults(func=cmd_study_paper)
 
     pa = sub.add_parser("params", help="show or check parameter files")
     psub = pa.add_subparsers(dest="action", required=True, parser_class=_Parser)
