@@ -11,7 +11,8 @@
 
 User errors print one line ``maglev-ctrl: error: ...`` and exit 2; magnet-rail contact exits
 3 and Newton non-convergence 4, after writing what was computed; ``tune`` exits 5 when
-Ziegler-Nichols does not apply (the report says why).
+Ziegler-Nichols does not apply (the report says why); ``sweep`` exits 6 when a run failed
+for a reason that is not the model's (the other runs are kept; rerun to retry).
 """
 
 from __future__ import annotations
@@ -335,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     chk = psub.add_parser("check", help="validate a parameter file")
     chk.add_argument("file")
     chk.set_defaults(func=cmd_params_check)
+
+    from . import sweep
+    sweep.register(sub)
     return ap
 
 

@@ -197,6 +197,10 @@ class Model:
                  gains: dict | None = None) -> np.ndarray:
         """The run-time vector ``p`` (see :data:`CONTROL_INPUTS`) from the parameters."""
         c, s = self.params.controller, self.params.simulation
+        allowed = ("kp", "ki", "kd", "gap_gain", "gap_rate_gain")
+        unknown = sorted(set(gains or {}) - set(allowed))
+        if unknown:
+            raise ParameterError(f"unknown gain {unknown[0]!r}: allowed " + ", ".join(allowed))
         gains = dict(dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain,
                           kd=c.kd), **(gains or {}))
         if gains["kd"] and not self.layout.derivative:
