@@ -411,7 +411,7 @@ def _report(params, tuned, tuning, ds, verdicts, steps, sens, failed, figs, timi
     L.append("* errata applied to the paper's equations: see `docs/model.md` section 7")
     L.append("")
     L.append("## Time\n")
-    L.append(", ".join(f"{k.replace('_s', '')} {v:.1f} s" for k, v in timings.items()) + ".\n")
+    L.append(", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in timings.items()) + ".\n")
     L.append("## Figures\n")
     for f in figs:
         L.append(f"![{f}]({f})\n")
