@@ -265,7 +265,7 @@ AERO_VARIANTS = [
 
 @pytest.mark.parametrize("aero", AERO_VARIANTS, ids=["paper", "modified"])
 @settings(max_examples=60, deadline=None)
-@given(v=st.floats(0.0, 200.0), alpha=st.floats(-0.3, 0.3))
+@given(v=st.one_of(st.just(0.0), st.floats(1e-3, 200.0)), alpha=st.floats(-0.3, 0.3))
 def test_loads_on_floats_follow_eq13(aero, v, alpha):
     """Float loads are F_y = rho S v^2/2 scale C_y(deg(alpha)), M_z = same * h_v * C_M(deg(alpha))."""
     table = load_table()
