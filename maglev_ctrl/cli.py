@@ -6,6 +6,9 @@
     maglev-ctrl linearize [--params FILE] [--speed KMH] [--at approach|midspan] [--out DIR]
     maglev-ctrl tune [--params FILE] [--rule zn-pi|...] [--speed KMH] [--out DIR]
                      [--write-params FILE]
+    maglev-ctrl study paper [--params FILE] [--out DIR] [--quick]
+    maglev-ctrl sweep --speeds START:STOP:STEP --aero on|off|both --out DIR [...]
+    maglev-ctrl margins --speeds START:STOP:STEP [--params FILE] [--gains FILE] [--out DIR]
     maglev-ctrl params show [--preset paper | --params FILE]
     maglev-ctrl params check FILE
 
@@ -43,6 +46,9 @@ def _atomic_write(path: Path, write) -> None:
         raise MaglevError(f"cannot write '{path}': {exc.strerror or exc}") from None
     try:
         write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)       # mkstemp makes 0600; results are ordinary files
         os.replace(tmp, path)
     except OSError as exc:
         raise MaglevError(f"cannot write '{path}': {exc.strerror or exc}") from None
@@ -337,8 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     chk.add_argument("file")
     chk.set_defaults(func=cmd_params_check)
 
-    from . import sweep
+    from . import stability, sweep
     sweep.register(sub)
+    stability.register(sub)
     return ap
 
 

@@ -25,7 +25,8 @@ import numpy as np
 from .errors import MaglevError
 from .model import CONTROL_INPUTS, Model
 
-__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "pi_controller", "close_loop"]
+__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "pid_matrices", "pi_controller",
+           "close_loop"]
 
 OPERATING_POINTS = ("approach", "midspan")
 
@@ -151,7 +152,7 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
     inputs = [f"u_{k + 1}" for k in range(K)]
     outputs = [f"e_{k + 1}" for k in range(K)] + [f"h_{k + 1}" for k in range(K)]
     sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
-                     name=f"maglev_{at}_{speed_kmh:g}kmh")
+                     name=f"maglev_{at}_{speed_kmh:g}kmh".replace(".", "p").replace("-", "m"))
     info = dict(delay_s=model.params.controller.loop_delay_s, pade_order=lay.pade_order,
                 gap_gain=float(p[4]), gap_rate_gain=float(p[5]),
                 paper_literal=model.params.simulation.paper_literal,
@@ -160,12 +161,11 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
                        bool(p[6]), K, info)
 
 
-def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
-                  tf: float = 1e-3) -> control.StateSpace:
-    """Decentralised PI(D) on every magnet, u_k = (Kp + Ki/s + Kd s/(1 + Tf s)) e_k.
+def pid_matrices(kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) -> tuple:
+    """(A, B, C, D) of one magnet's u = (Kp + Ki/s + Kd s/(1 + Tf s)) e.
 
-    States per magnet: the integral z_k (when Ki != 0) and the derivative filter (Kd != 0),
-    exactly the controller states of the nonlinear model.
+    States: the integral z (when Ki != 0) and the derivative filter (when Kd != 0), exactly
+    the controller states of the nonlinear model.
     """
     a, b, c = [], [], []
     if ki:
@@ -173,26 +173,35 @@ def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
     if kd:
         a.append(-1.0 / tf), b.append(1.0 / tf), c.append(-kd / tf)
     d = kp + (kd / tf if kd else 0.0)
-    n = len(a)
+    return (np.diag(a).reshape(len(a), len(a)), np.array(b, float).reshape(-1, 1),
+            np.array(c, float).reshape(1, -1), np.array([[d]]))
+
+
+def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
+                  tf: float = 1e-3) -> control.StateSpace:
+    """The same PI(D) on every one of K magnets (:func:`pid_matrices`), as a StateSpace."""
+    A, B, C, D = pid_matrices(kp, ki, kd, tf)
     I = np.eye(K)
-    if n == 0:
-        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), d * I)
-    Ac = np.kron(I, np.diag(a))
-    Bc = np.kron(I, np.array(b)[:, None])
-    Cc = np.kron(I, np.array(c)[None, :])
-    return control.ss(Ac, Bc, Cc, d * I)
+    if A.size == 0:
+        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), D[0, 0] * I)
+    return control.ss(np.kron(I, A), np.kron(I, B), np.kron(I, C), D[0, 0] * I)
 
 
 def close_loop(plant: LinearPlant, controller: control.StateSpace,
                channels: list[int] | None = None) -> np.ndarray:
-    """State matrix of the loop closed with ``u = controller(e)`` (positive sign, eq 7).
+    """State matrix of the loop closed with ``u = controller(e)`` (positive sign, eq 7);
+    ``controller`` is a StateSpace or its ``(A, B, C, D)``.
 
     ``channels``: magnets whose loop is closed (default all). Returns ``A_cl`` with states
     ``[plant, controller]``.
     """
     K = plant.K
     A, B, Ce = plant.A, plant.B, plant.Ce
-    Ac, Bc, Cc, Dc = (np.asarray(m) for m in (controller.A, controller.B, controller.C, controller.D))
+    if isinstance(controller, tuple):
+        Ac, Bc, Cc, Dc = controller
+    else:
+        Ac, Bc, Cc, Dc = (np.asarray(m) for m in (controller.A, controller.B, controller.C,
+                                                  controller.D))
     if channels is not None:
         mask = np.zeros((K, K))
         for k in channels:

@@ -32,10 +32,11 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
+import scipy.linalg
 from scipy.optimize import brentq
 
 from .errors import MaglevError
-from .linearise import LinearPlant, close_loop, pi_controller
+from .linearise import LinearPlant, close_loop, pid_matrices
 
 __all__ = ["RULES", "Loop", "Crossing", "UltimatePoint", "gain_sweep", "ultimate_point",
            "apply_rule", "Margins", "margins", "loop_frequency_response", "closed_loop_eigenvalues"]
@@ -63,24 +64,57 @@ class Loop:
     others: tuple[float, float, float] = (0.0, 0.0, 0.0)
     name: str = "flux-error PI of eq 7, gap-feedback reference closed, all magnets (common gain)"
 
-    def controller(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3):
-        """Block controller: the swept gains on ``channels``, ``others`` elsewhere."""
+    def channel_gains(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0) -> list[tuple]:
+        """(Kp, Ki, Kd) of each magnet: the swept gains on ``channels``, ``others`` elsewhere."""
         chans = range(K) if self.channels is None else self.channels
-        gains = []
-        for k in range(K):
-            g = (kp, ki, kd) if k in chans else self.others
-            gains.append(g)
-        blocks = [pi_controller(1, *g, tf=tf) for g in gains]
-        sys = blocks[0]
-        for b in blocks[1:]:
-            sys = control.append(sys, b)
-        return sys
+        return [(kp, ki, kd) if k in chans else tuple(self.others) for k in range(K)]
+
+    def controller(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3):
+        """The block-diagonal controller as a :class:`control.StateSpace`."""
+        return control.ss(*self.controller_matrices(K, kp, ki, kd, tf))
+
+    def controller_matrices(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
+                            tf: float = 1e-3) -> tuple:
+        """(A, B, C, D) of the controller: per magnet an integrator when Ki != 0 and a
+        derivative filter when Kd != 0 (:func:`~maglev_ctrl.linearise.pid_matrices`)."""
+        mats = [pid_matrices(*g, tf=tf) for g in self.channel_gains(K, kp, ki, kd)]
+        return (scipy.linalg.block_diag(*[m[0] for m in mats]) if any(m[0].size for m in mats)
+                else np.zeros((0, 0)),
+                _block_cols([m[1] for m in mats], K, rows=True),
+                _block_cols([m[2] for m in mats], K, rows=False),
+                np.diag([float(m[3][0, 0]) for m in mats]))
+
+    def frequency_response(self, K: int, omega: np.ndarray, kp: float, ki: float = 0.0,
+                           kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
+        """C(j w) (diagonal), shape (len(w), K, K): Kp + Ki/s + Kd s/(1 + Tf s) per magnet."""
+        s = 1j * np.asarray(omega)[:, None]
+        g = np.array(self.channel_gains(K, kp, ki, kd))
+        c = g[None, :, 0] + g[None, :, 1] / s + g[None, :, 2] * s / (1 + tf * s)
+        out = np.zeros((len(omega), K, K), complex)
+        idx = np.arange(K)
+        out[:, idx, idx] = c
+        return out
+
+
+def _block_cols(blocks, K, rows):
+    """Stack per-magnet B (n_i x 1) or C (1 x n_i) blocks block-diagonally."""
+    n = sum(b.shape[0] if rows else b.shape[1] for b in blocks)
+    M = np.zeros((n, K)) if rows else np.zeros((K, n))
+    i = 0
+    for k, b in enumerate(blocks):
+        m = b.shape[0] if rows else b.shape[1]
+        if rows:
+            M[i:i + m, k] = b[:, 0] if m else 0
+        else:
+            M[k, i:i + m] = b[0, :] if m else 0
+        i += m
+    return M
 
 
 def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float = 0.0,
                             kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
     """Eigenvalues (1/s) of the loop closed with the given gains."""
-    return np.linalg.eigvals(close_loop(plant, loop.controller(plant.K, kp, ki, kd, tf)))
+    return np.linalg.eigvals(close_loop(plant, loop.controller_matrices(plant.K, kp, ki, kd, tf)))
 
 
 def _n_unstable(ev: np.ndarray) -> int:
@@ -183,14 +217,12 @@ def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, k
     The return ratio in the negative-feedback convention is L = -G (critical point -1).
     """
     A, B, Ce = plant.A, plant.B, plant.Ce
-    Csys = loop.controller(plant.K, kp, ki, kd, tf)
-    out = []
+    Cs = loop.frequency_response(plant.K, omega, kp, ki, kd, tf)
     n = A.shape[0]
-    for w in omega:
-        s = 1j * w
-        P = Ce @ np.linalg.solve(s * np.eye(n) - A, B)
-        Cs = np.asarray(Csys(s)) if Csys.nstates else np.asarray(Csys.D)
-        out.append(Cs.reshape(plant.K, plant.K) @ P)
+    out = []
+    for w, C in zip(omega, Cs):
+        P = Ce @ np.linalg.solve(1j * w * np.eye(n) - A, B)
+        out.append(C @ P)
     return np.array(out)
 
 
@@ -333,4 +365,13 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
     S = np.linalg.inv(np.eye(plant.K)[None, :, :] + L)
     ms = float(np.max(np.linalg.svd(S, compute_uv=False)[:, 0]))
     return Margins(float(gm_lo), float(gm_hi), float(pm), float(dm), ms, max_re,
-                   sorted(set(round(w, 6) for w in cross)), omega, loci)
+                   _distinct(cross), omega, loci)
+
+
+def _distinct(values, rel: float = 1e-6) -> list[float]:
+    """Sorted values with near-duplicates (relative ``rel``) merged."""
+    out = []
+    for v in sorted(values):
+        if not out or abs(v - out[-1]) > rel * max(abs(v), 1e-300):
+            out.append(float(v))
+    return out
