@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from maglev_ctrl import zn_report
+from maglev_ctrl.integrate import newmark_for
 from maglev_ctrl.model import Model
 from maglev_ctrl.parameters import paper
 from maglev_ctrl.sweep import run_sweep
@@ -31,7 +32,7 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="bench_grid_"))
     try:
         t0 = time.perf_counter()
-        Model(paper())
+        newmark_for(Model(paper())).step_fast      # build + compile (or load the cached .so)
         t_build = time.perf_counter() - t0
         t1 = time.perf_counter()
         tuning = zn_report.tune(paper(), check_speed_kmh=None, with_paper=False)

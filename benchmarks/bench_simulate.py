@@ -7,7 +7,7 @@
 3. scipy.integrate.solve_ivp(method="Radau") on the same CasADi right-hand side and its
    exact Jacobian -- what a user without this toolkit would write.
 
-"Equal accuracy": a tight IDAS run (rtol 1e-9) is the truth; for IDAS and Radau the script
+"Equal accuracy": a tight IDAS run (rtol 1e-9, output every dt/4) is the truth; for IDAS and Radau the script
 walks down the tolerance until both a_v,max (eq 15) and the departure-girder midspan a_max
 are at least as accurate as the Newmark run's, and times that run. Figures are printed, not
 asserted (timings do not belong in tests).
@@ -100,9 +100,10 @@ def main():
           f"{per_step * 1e6:.1f} us/step, Newton iterations <= {warm['newton_iterations_max']})")
 
     t1 = time.perf_counter()
-    truth = simulate(model, args.speed, aero=True, dt=args.dt, integrator="idas",
+    # the truth is sampled 4x finer than dt so that its maxima do not miss peaks
+    truth = simulate(model, args.speed, aero=True, dt=args.dt / 4, integrator="idas",
                      reference_tol=1e-9).raise_if_failed().summary
-    print(f"truth: IDAS rtol 1e-9 in {time.perf_counter() - t1:.1f} s: a_v,max "
+    print(f"truth: IDAS rtol 1e-9, output every dt/4, in {time.perf_counter() - t1:.1f} s: a_v,max "
           f"{truth['a_v_max']:.5f} m/s^2, a_mid,max {truth['a_mid_max_departure']:.4f} m/s^2")
 
     def errors(av, am):
