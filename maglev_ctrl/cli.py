@@ -197,7 +197,7 @@ def cmd_tune(args) -> int:
         raise MaglevError(f"cannot write '{out}': {exc.strerror or exc}") from None
     up = t.ultimate
     print(f"loop: {loop.name}")
-    print(f"  crossings (Kp): " + ", ".join(f"{cr.gain:.4g} ({cr.kind}, {cr.omega:.4g} rad/s)"
+    print("  crossings (Kp): " + ", ".join(f"{cr.gain:.4g} ({cr.kind}, {cr.omega:.4g} rad/s)"
                                             for cr in up.crossings))
     if up.applicable:
         g = t.gains
@@ -349,8 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse ``argv`` with ``parser`` and run the command: user errors become one line on
+    stderr and the error's exit code, never a traceback."""
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return args.func(args)
     except MaglevError as exc:
@@ -359,6 +364,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("maglev-ctrl: interrupted", file=sys.stderr)
         return 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser(), argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

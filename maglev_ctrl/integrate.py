@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
@@ -340,7 +340,6 @@ def _first_failure(model: Model, h: np.ndarray, diag: np.ndarray | None, t: np.n
     """Index of the first step with contact or non-convergence, and the error (or None)."""
     hmin = model.params.magnet.contact_gap_m
     tol = model.params.simulation.unbalanced_tol
-    K = model.layout.n_magnets
     bad_gap = np.any(~np.isfinite(h) | (h <= hmin), axis=0)
     bad_newton = (np.zeros(h.shape[1], bool) if diag is None
                   else ~np.isfinite(diag[1]) | (diag[1] > tol))

@@ -23,7 +23,7 @@ import control
 import numpy as np
 
 from .errors import MaglevError
-from .model import CONTROL_INPUTS, Model
+from .model import Model
 
 __all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "pid_matrices", "pi_controller",
            "close_loop"]

@@ -1281,14 +1281,8 @@ def report_markdown(st: StabilityStudy, figures: list[str]) -> str:
         L.append(f"Range searched: {mp.attrs['speed_min_kmh']:g}-{mp.attrs['speed_max_kmh']:g} km/h; "
                  "'-': no critical speed in it. The gain factor multiplies the whole controller "
                  "(the unit of the gain margins).\n")
-    L.append("## Assumptions\n")
-    for a in assumptions(st):
-        L.append(f"* {a}")
-    L.append("")
-    if figures:
-        L.append("## Figures\n")
-        for f in figures:
-            L.append(f"![{f}]({f})\n")
+    from .zn_report import markdown_tail
+    L += markdown_tail(assumptions(st), figures)
     return "\n".join(L)
 
 

@@ -742,22 +742,11 @@ def _plural(count: int, word: str) -> str:
 def main_for_tests(argv: list[str] | None = None) -> int:
     """``maglev-ctrl`` with only the ``sweep`` subcommand, as ``cli.main`` runs it: returns
     the exit code (argparse errors included) instead of exiting."""
-    from .cli import _Parser
+    from .cli import _Parser, run
 
     ap = _Parser(prog="maglev-ctrl")
     register(ap.add_subparsers(dest="command", required=True, parser_class=_Parser))
-    try:
-        args = ap.parse_args(argv)
-    except SystemExit as exc:
-        return exc.code if isinstance(exc.code, int) else 2
-    try:
-        return args.func(args)
-    except MaglevError as exc:
-        print(f"maglev-ctrl: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("maglev-ctrl: interrupted", file=sys.stderr)
-        return 130
+    return run(ap, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

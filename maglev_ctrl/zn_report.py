@@ -337,7 +337,6 @@ def _fmt(x, spec=".4g"):
 def report_markdown(t: Tuning, figures: list[str]) -> str:
     d = t.to_json()
     up = t.ultimate
-    c = t.params.controller
     L = []
     L.append("# Ziegler-Nichols tuning sheet: EMS maglev levitation loop\n")
     verdict = ("**PASSED**" if (t.gains and d["closed_loop_max_real_eig"] < 0
@@ -423,15 +422,17 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                  "almost exactly the girder's first period (1/6.48 Hz = 0.154 s), which suggests "
                  "Yau's oscillation was a vehicle-girder mode. No interpretation found here makes "
                  "Table 3 come out.\n")
-    L.append("## Assumptions\n")
-    for a in d["assumptions"]:
-        L.append(f"* {a}")
-    L.append("")
+    L += markdown_tail(d["assumptions"], figures)
+    return "\n".join(L)
+
+
+def markdown_tail(assumptions: list[str], figures: list[str]) -> list[str]:
+    """The closing sections every report shares: its assumptions, then its figures."""
+    L = ["## Assumptions\n"] + [f"* {a}" for a in assumptions] + [""]
     if figures:
         L.append("## Figures\n")
-        for f in figures:
-            L.append(f"![{f}]({f})\n")
-    return "\n".join(L)
+        L += [f"![{f}]({f})\n" for f in figures]
+    return L
 
 
 def write(t: Tuning, out: Path) -> None:

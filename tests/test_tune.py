@@ -3,7 +3,6 @@ the physics-notes derivations, and nonlinear runs."""
 
 import math
 
-import casadi as ca
 import control
 import numpy as np
 import pytest
