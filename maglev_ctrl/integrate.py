@@ -94,7 +94,7 @@ class Route:
         x = self.magnet_positions(t)                                  # (K, T)
         spans = first_span[None, :] + np.arange(n_spans)[:, None]     # (S, T)
         xi = x[None, :, :] - spans[:, None, :] * L                    # (S, K, T)
-        phi, dphi = m.mode_shapes.map(xi.size)(xi.reshape(1, -1))
+        phi, dphi = m.mode_shapes(xi.reshape(1, -1))       # evaluated column by column
         phi = np.asarray(phi).reshape(nm, n_spans, K, len(t))
         dphi = np.asarray(dphi).reshape(nm, n_spans, K, len(t))
         flexible = (spans >= 0) & (spans < g.n_spans) & (g.model == "modal")   # (S, T)

@@ -82,7 +82,7 @@ def evaluate(fun: ca.Function, x) -> tuple[np.ndarray, np.ndarray]:
     """Evaluate a profile Function at an array of positions (any shape), m."""
     x = np.asarray(x, dtype=float)
     flat = x.reshape(1, -1)
-    r, drdx = fun.map(flat.shape[1])(flat)
+    r, drdx = fun(flat)                 # a Function called on many columns maps over them
     return np.asarray(r).reshape(x.shape), np.asarray(drdx).reshape(x.shape)
 
 

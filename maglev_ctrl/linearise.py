@@ -93,10 +93,46 @@ def _mode_shapes_at(model: Model, at: str) -> tuple[np.ndarray, np.ndarray]:
         return Phi, dPhi
     L = model.params.guideway.span_length_m
     xi = L / 2 + model.offsets                      # vehicle midpoint over span midpoint
-    phi, dphi = model.mode_shapes.map(K)(xi[None, :])
+    phi, dphi = model.mode_shapes(xi[None, :])
     Phi[:, :nm] = np.asarray(phi).T
     dPhi[:, :nm] = np.asarray(dphi).T
     return Phi, dPhi
+
+
+def plant_state_indices(model: Model) -> np.ndarray:
+    """Indices into ``y`` of the plant's first-order states: the fluxes and the delay states
+    (the controller's own states, integrals and derivative filters, are left out)."""
+    lay = model.layout
+    K = lay.n_magnets
+    return np.r_[np.arange(K), 2 * K + lay.n_deriv + np.arange(lay.n_delay)]
+
+
+def linearisation_function(model: Model):
+    """``linearisation(x, u, u_trim, Phi, dPhi, p) -> (A, B, C, D, x', [e; h])``, built once
+    per model (kept on it) from ``Model.plant``: the open loop's Jacobians at any state."""
+    fun = model.__dict__.get("_linearisation")
+    if fun is not None:
+        return fun
+    lay = model.layout
+    K, n2 = lay.n_magnets, lay.n_second
+    keep_y = plant_state_indices(model)
+    x = ca.SX.sym("x", 2 * n2 + len(keep_y))
+    u, u_trim = ca.SX.sym("u", K), ca.SX.sym("u_trim", K)
+    Phi, dPhi = ca.SX.sym("Phi", K, lay.n_girder), ca.SX.sym("dPhi", K, lay.n_girder)
+    p = ca.SX.sym("p", model.p_vector(0.0).size)
+    y = ca.SX.zeros(lay.n_first)
+    for j, idx in enumerate(keep_y):
+        y[int(idx)] = x[2 * n2 + j]
+    zK = ca.SX.zeros(K)
+    F, ydot, _, h, _, _, e = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, zK, zK,
+                                         u + u_trim, p)
+    xdot = ca.vertcat(x[n2:2 * n2], F / ca.DM(model.mass_diagonal()), ydot[keep_y.tolist()])
+    out = ca.vertcat(e, h)
+    fun = ca.Function("linearisation", [x, u, u_trim, Phi, dPhi, p],
+                      [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(out, x),
+                       ca.jacobian(out, u), xdot, out])
+    model.__dict__["_linearisation"] = fun
+    return fun
 
 
 def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
@@ -123,26 +159,13 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
     p = model.p_vector(speed_kmh, aero_on=aero, gains=gains)
     Phi, dPhi = _mode_shapes_at(model, at)
     trim = model.trim(p, Phi, integral=True)
-    # plant states: drop the controller's own states (integrals z, derivative filters)
-    keep_y = np.r_[np.arange(K), 2 * K + lay.n_deriv + np.arange(lay.n_delay)]
-    nx = 2 * n2 + len(keep_y)
-    x = ca.SX.sym("x", nx)
-    u = ca.SX.sym("u", K)
-    y = ca.SX.zeros(lay.n_first)
-    for j, idx in enumerate(keep_y):
-        y[int(idx)] = x[2 * n2 + j]
+    keep_y = plant_state_indices(model)
     p_open = np.array(p)
     p_open[[2, 3, 8]] = 0.0                     # Kp = Ki = Kd = 0: the PI is outside
-    zK = np.zeros(K)
-    F, ydot, _, h, _, _, e = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, zK, zK,
-                                         u + trim["u"], p_open)
-    xdot = ca.vertcat(x[n2:2 * n2], F / ca.DM(model.mass_diagonal()), ydot[keep_y.tolist()])
-    out = ca.vertcat(e, h)
-    jac = ca.Function("linearisation", [x, u],
-                      [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(out, x),
-                       ca.jacobian(out, u), xdot, out])
     x0 = np.concatenate([trim["q"], np.zeros(n2), trim["y"][keep_y]])
-    A, B, C, D, xd0, out0 = (np.asarray(a) for a in jac(x0, np.zeros(K)))
+    jac = linearisation_function(model)
+    A, B, C, D, xd0, out0 = (np.asarray(a) for a in jac(x0, np.zeros(K), trim["u"], Phi, dPhi,
+                                                         p_open))
     if np.max(np.abs(xd0[:n2])) > 0 or not np.allclose(xd0.ravel()[n2:], 0, atol=1e-6):
         raise MaglevError(f"the operating point is not an equilibrium (max |x'| = "
                           f"{np.max(np.abs(xd0)):.3g})")

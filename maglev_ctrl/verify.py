@@ -97,7 +97,7 @@ def moving_force(model: Model, speed_kmh: float, force_N: float, dt: float | Non
                            lambda _p: (ca.DM.ones(nm) / scale, ca.DM(0, 1)),
                            s.newmark_beta, s.newmark_gamma, s.max_newton_iter)
     t = np.arange(1, n_steps + 1) * dt
-    phi, dphi = model.mode_shapes.map(n_steps)(v * t[None, :])
+    phi, dphi = model.mode_shapes(v * t[None, :])
     fseq = np.vstack([np.asarray(phi), np.asarray(dphi)])
     pvec = model.p_vector(speed_kmh, aero_on=False, dt=dt)
     Xs, diag, _ = nw.run_steps(np.zeros(nw.nX), fseq, pvec)
