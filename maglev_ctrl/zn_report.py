@@ -41,6 +41,7 @@ class Tuning:
     nonlinear: dict | None
     paper: list = field(default_factory=list)
     responses: dict | None = None
+    other_points: list = field(default_factory=list)
 
     def tuned_params(self) -> prm.Parameters:
         """The parameters with the tuned gains (for ``--write-params``)."""
@@ -71,6 +72,7 @@ class Tuning:
             closed_loop_max_real_eig=None if self.closed_loop_eigs is None
             else float(self.closed_loop_eigs.real.max()),
             margins=None if self.margins is None else self.margins.to_json(),
+            margins_other_operating_points=self.other_points,
             nonlinear_check=self.nonlinear,
             paper_comparison=self.paper,
             assumptions=assumptions(self.params, self.plant),
@@ -156,14 +158,42 @@ def tune(params: prm.Parameters, rule: str = "zn-pi", speed_kmh: float = 0.0,
         step("margins")
         mg = margins(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
         resp = step_responses(plant, loop, gains, tf)
+        step("margins at other operating points")
+        others = margins_elsewhere(model, loop, gains, tf, plant)
         if check_speed_kmh is not None:
             step(f"nonlinear check at {check_speed_kmh:g} km/h")
             nl = nonlinear_check(model, gains, check_speed_kmh, check_aero)
-    tuning = Tuning(params, plant, loop, up, rule, gains, mg, eigs, nl, responses=resp)
+    tuning = Tuning(params, plant, loop, up, rule, gains, mg, eigs, nl, responses=resp,
+                    other_points=others if up.applicable else [])
     if with_paper:
         step("the paper's equations side by side")
         tuning.paper = paper_comparison(params, tuning)
     return tuning
+
+
+OTHER_POINTS = ((0.0, "approach", False), (0.0, "midspan", False), (300.0, "approach", True),
+                (300.0, "midspan", True), (700.0, "approach", True), (700.0, "midspan", True))
+
+
+def margins_elsewhere(model: Model, loop: Loop, gains: dict, tf: float,
+                      plant: LinearPlant) -> list[dict]:
+    """The tuned loop's margins at the operating points it will meet: standstill, 300 and
+    700 km/h (aero on), on the rigid approach and centred on a girder. Points equal to the
+    tuning point or without a trim are skipped / reported as such."""
+    rows = []
+    for v, at, aero in OTHER_POINTS:
+        if v == plant.speed_kmh and at == plant.at and (aero == plant.aero or v == 0.0):
+            continue                       # the tuning point itself (no aero load at rest)
+        row = dict(speed_kmh=v, at=at, aero=aero)
+        try:
+            pl = linearize(model, v, at, aero=aero)
+        except MaglevError as exc:
+            row["error"] = str(exc)
+            rows.append(row)
+            continue
+        row.update(margins(pl, loop, gains["kp"], gains["ki"], gains["kd"], tf).to_json())
+        rows.append(row)
+    return rows
 
 
 def nonlinear_check(model: Model, gains: dict, speed_kmh: float, aero: bool) -> dict:
@@ -391,6 +421,26 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                  f"{m.pm_deg:.3g} | {m.delay_margin_s * 1e3:.3g} | {m.ms:.3g} |\n")
         L.append("Gain margins are factors on the whole controller (the loop is stable between "
                  "them); phase and delay margins are common to every channel.\n")
+    if t.other_points:
+        L.append("### The same gains at other operating points\n")
+        L.append("| speed (km/h) | where | aero | closed-loop max Re (1/s) | gm lower | gm upper | PM (deg) | delay margin (ms) | Ms |")
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        for r in t.other_points:
+            if "error" in r:
+                L.append(f"| {r['speed_kmh']:g} | {r['at']} | {'on' if r['aero'] else 'off'} | "
+                         f"no trim: {r['error']} | | | | | |")
+                continue
+            L.append(f"| {r['speed_kmh']:g} | {r['at']} | {'on' if r['aero'] else 'off'} | "
+                     f"{r['max_real_eig']:.4g} | {r['gm_lower']:.3g} | {r['gm_upper']:.3g} | "
+                     f"{r['pm_deg']:.3g} | {r['delay_margin_s'] * 1e3:.3g} | {r['ms']:.3g} |")
+        worst = min((r for r in t.other_points if "error" not in r),
+                    key=lambda r: min(1 / max(r["gm_lower"], 1e-12), r["gm_upper"]), default=None)
+        if worst is not None:
+            L.append("")
+            L.append(f"Thinnest: {worst['speed_kmh']:g} km/h, {worst['at']}: the loop is stable for "
+                     f"controller factors {worst['gm_lower']:.3g}-{worst['gm_upper']:.3g} only. "
+                     "Over a girder the vehicle-girder coupling (the girder's modes in the loop) "
+                     "eats into the margins of a design tuned on the rigid approach.\n")
     if t.nonlinear:
         n = t.nonlinear
         L.append("## Nonlinear verification\n")

@@ -242,6 +242,10 @@ def test_tune_workflow_and_report(tmp_path):
                 "rule", "Kp", "Ki", "Kd", "closed_loop_max_real_eig", "margins", "nonlinear_check"):
         assert key in d
     assert set(d["margins"]) >= {"gm_lower", "gm_upper", "pm_deg", "delay_margin_s", "ms"}
+    # the same gains elsewhere: over a girder the lower gain margin is much closer to 1
+    mid = [r for r in d["margins_other_operating_points"] if r["at"] == "midspan"]
+    assert len(mid) == 3 and all(r["max_real_eig"] < 0 for r in mid)
+    assert all(d["margins"]["gm_lower"] < r["gm_lower"] < 1 for r in mid)
     assert d["nonlinear_check"]["passed"] is True
     for f in ("bode.png", "nyquist.png", "root_locus.png", "responses.png", "nonlinear_check.png"):
         assert (tmp_path / f).stat().st_size > 1000
