@@ -21,6 +21,7 @@ for a reason that is not the model's (the other runs are kept; rerun to retry).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -170,15 +171,21 @@ def cmd_tune(args) -> int:
         raise ParameterError(f"--rule = {args.rule!r} does not exist: choose one of "
                              + ", ".join(RULES))
     c = params.controller
+    if args.sweep not in ("kp", "ki", "kd"):
+        raise ParameterError(f"--sweep = {args.sweep!r}: choose kp, ki or kd")
+    held = (0.0, 0.0, 0.0) if args.sweep == "kp" else (c.kp, c.ki, c.kd)
     if args.channel is not None:
         if not 1 <= args.channel <= params.vehicle.n_magnets:
             raise ParameterError(f"--channel = {args.channel} is out of range: allowed 1 to "
                                  f"{params.vehicle.n_magnets}")
         loop = Loop((args.channel - 1,), (c.kp, c.ki, c.kd),
                     f"flux-error PI of eq 7 on magnet {args.channel} alone, the others closed "
-                    f"with Kp = {c.kp:g}, Ki = {c.ki:g}")
+                    f"with Kp = {c.kp:g}, Ki = {c.ki:g}", args.sweep, held)
     else:
-        loop = Loop()
+        loop = Loop(swept=args.sweep, base=held)
+    if args.sweep != "kp":
+        loop = dataclasses.replace(loop, name=loop.name + f"; sweeping {args.sweep} with the "
+                                   f"others at Kp = {c.kp:g}, Ki = {c.ki:g}, Kd = {c.kd:g}")
     speed = 0.0 if args.speed is None else args.speed
     check = None if args.no_check else args.check_speed
     out = _output_folder(args.out)
@@ -197,7 +204,7 @@ def cmd_tune(args) -> int:
         raise MaglevError(f"cannot write '{out}': {exc.strerror or exc}") from None
     up = t.ultimate
     print(f"loop: {loop.name}")
-    print("  crossings (Kp): " + ", ".join(f"{cr.gain:.4g} ({cr.kind}, {cr.omega:.4g} rad/s)"
+    print(f"  crossings ({args.sweep}): " + ", ".join(f"{cr.gain:.4g} ({cr.kind}, {cr.omega:.4g} rad/s)"
                                             for cr in up.crossings))
     if up.applicable:
         g = t.gains
@@ -311,6 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--at", choices=("approach", "midspan"), default="approach")
     tu.add_argument("--channel", type=int, default=None,
                     help="tune one magnet's loop (1..K), the others closed with the params' gains")
+    tu.add_argument("--sweep", default="kp",
+                    help="the gain swept for the crossings: kp (Z-N, the others zero), or ki / "
+                         "kd with the others at the params' values (crossings and windows only)")
     tu.add_argument("--check-speed", type=float, default=300.0,
                     help="speed of the nonlinear verification run, km/h (default 300)")
     tu.add_argument("--check-no-aero", action="store_true", help="verification run without aero")

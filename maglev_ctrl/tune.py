@@ -51,6 +51,9 @@ RULES = {
     "tyreus-luyben-pid": (1 / 2.2, 2.2, 1 / 6.3),
 }
 
+#: the controller gains a sweep can run over (the others held at ``Loop.base``)
+SWEPT_GAINS = ("kp", "ki", "kd")
+
 #: a closed-loop eigenvalue counts as unstable when its real part exceeds this (1/s)
 UNSTABLE_TOL = 1e-7
 
@@ -63,6 +66,16 @@ class Loop:
     channels: tuple[int, ...] | None = None
     others: tuple[float, float, float] = (0.0, 0.0, 0.0)
     name: str = "flux-error PI of eq 7, gap-feedback reference closed, all magnets (common gain)"
+    swept: str = "kp"                                   # the gain of the ultimate-gain sweep
+    base: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (Kp, Ki, Kd) held while sweeping
+
+    def swept_gains(self, k: float) -> tuple[float, float, float]:
+        """(Kp, Ki, Kd) on the swept channels when the swept gain is ``k``."""
+        if self.swept not in SWEPT_GAINS:
+            raise MaglevError(f"swept gain = {self.swept!r}: choose one of {', '.join(SWEPT_GAINS)}")
+        g = list(self.base)
+        g[SWEPT_GAINS.index(self.swept)] = k
+        return tuple(g)
 
     def channel_gains(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0) -> list[tuple]:
         """(Kp, Ki, Kd) of each magnet: the swept gains on ``channels``, ``others`` elsewhere."""
@@ -152,7 +165,7 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
     """
     if eig_fun is None:
         def eig_fun(k):
-            return closed_loop_eigenvalues(plant, loop, k)
+            return closed_loop_eigenvalues(plant, loop, *loop.swept_gains(k))
     n = int(round(per_decade * math.log10(k_max / k_min))) + 1
     ks = np.logspace(math.log10(k_min), math.log10(k_max), n)
     eigs = [eig_fun(k) for k in ks]
@@ -206,7 +219,8 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
 
 def _frequency_check(plant: LinearPlant, loop: Loop, c: Crossing) -> float:
     """Smallest singular value of det-form I - k G(jw) at a crossing (0: exact)."""
-    G = loop_frequency_response(plant, loop, np.array([max(c.omega, 1e-9)]), c.gain)[0]
+    G = loop_frequency_response(plant, loop, np.array([max(c.omega, 1e-9)]),
+                                *loop.swept_gains(c.gain))[0]
     return float(np.linalg.svd(np.eye(G.shape[0]) - G, compute_uv=False).min())
 
 
@@ -277,6 +291,12 @@ def ultimate_point(plant: LinearPlant, loop: Loop | None = None, window_containi
                      "not apply")
         return up
     c = next(c for c in crossings if c.gain == win[1])
+    if loop.swept != "kp":
+        up.K_cr = c.gain
+        up.reason = (f"the swept gain is {loop.swept}, not Kp: the window's upper end is "
+                     f"{c.gain:.4g}, but Ziegler-Nichols rules are defined on the proportional "
+                     "gain's ultimate point only")
+        return up
     if c.omega <= 1e-6:
         up.reason = (f"the window's upper end {c.gain:.4g} is a real-axis crossing (divergence, "
                      "no sustained oscillation): T_cr is undefined and Ziegler-Nichols does not apply")

@@ -55,8 +55,10 @@ class Tuning:
         up = self.ultimate
         return dict(
             loop=self.loop.name,
-            swept_gain="Kp (Ki = Kd = 0) on " + ("all magnets" if self.loop.channels is None
-                                                 else f"magnets {[c + 1 for c in self.loop.channels]}"),
+            swept_gain=(("Kp (Ki = Kd = 0)" if self.loop.swept == "kp" else
+                         f"{self.loop.swept} (others at {self.loop.base})") + " on "
+                        + ("all magnets" if self.loop.channels is None
+                           else f"magnets {[c + 1 for c in self.loop.channels]}")),
             operating_point=dict(speed_kmh=self.plant.speed_kmh, at=self.plant.at,
                                  aero=self.plant.aero),
             crossings=[c.to_json() for c in up.crossings],

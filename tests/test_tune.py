@@ -252,3 +252,17 @@ def test_tune_workflow_and_report(tmp_path):
     text = (tmp_path / "zn_report.md").read_text()
     assert "K_cr" in text and "not reproducible" in text and "Assumptions" in text
     assert len(d["paper_comparison"]) == 4
+
+
+def test_sweeping_the_integral_gain(plant):
+    """A Ki sweep (Kp held at the design value) finds where the loop loses stability in Ki;
+    the eigenvalues just below and above confirm it, and Z-N is declared not applicable."""
+    c = paper().controller
+    loop = Loop(swept="ki", base=(c.kp, c.ki, 0.0))
+    up = ultimate_point(plant, loop)
+    assert not up.applicable and "not Kp" in up.reason
+    k = up.window[1]
+    assert k > c.ki                                       # the design sits inside the window
+    below = closed_loop_eigenvalues(plant, Loop(), c.kp, 0.99 * k)
+    above = closed_loop_eigenvalues(plant, Loop(), c.kp, 1.01 * k)
+    assert below.real.max() < 0 < above.real.max()
