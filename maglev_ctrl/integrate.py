@@ -411,7 +411,6 @@ def _run_newmark(model: Model, route: Route, p: np.ndarray, eq: dict) -> dict:
     T = n_done + 1
     time = np.arange(T) * route.dt
     Xall = np.zeros((nw.nX, T))
-    Xall[:, 0] = np.zeros(nw.nX)
     Xall[:4, 0] = eq["qv"]
     Xall[3 * n2:3 * n2 + n1, 0] = eq["y"]
     diag_all = np.zeros((2, T))

@@ -172,21 +172,20 @@ def step_size_check(params: prm.Parameters, speeds, dt: float) -> list[dict]:
     model = Model(params)
     rows = []
     for v in speeds:
-        for aero in (True,):
-            vals = {}
-            for div in (1, 2, 4):
-                s = simulate(model, v, aero=aero, dt=dt / div).summary
-                vals[div] = (s["a_v_max"], s["a_mid_max_departure"])
-            row = dict(speed_kmh=float(v), aero=aero)
-            for j, name in enumerate(("a_v_max", "a_mid_max_departure")):
-                f1, f2, f4 = (vals[d][j] for d in (1, 2, 4))
-                ref = f4 + (f4 - f2) / 3.0            # Richardson, p = 2
-                row[name] = {f"dt/{d}": vals[d][j] for d in (1, 2, 4)}
-                row[name]["extrapolated"] = ref
-                row[name]["error"] = {f"dt/{d}": abs(vals[d][j] / ref - 1) for d in (1, 2, 4)}
-                e1, e2 = abs(f1 - ref), abs(f2 - ref)
-                row[name]["observed_order"] = math.log2(e1 / e2) if e1 > 0 and e2 > 0 else float("nan")
-            rows.append(row)
+        vals = {}
+        for div in (1, 2, 4):
+            s = simulate(model, v, aero=True, dt=dt / div).summary
+            vals[div] = (s["a_v_max"], s["a_mid_max_departure"])
+        row = dict(speed_kmh=float(v), aero=True)
+        for j, name in enumerate(("a_v_max", "a_mid_max_departure")):
+            f1, f2, f4 = (vals[d][j] for d in (1, 2, 4))
+            ref = f4 + (f4 - f2) / 3.0            # Richardson, p = 2
+            row[name] = {f"dt/{d}": vals[d][j] for d in (1, 2, 4)}
+            row[name]["extrapolated"] = ref
+            row[name]["error"] = {f"dt/{d}": abs(vals[d][j] / ref - 1) for d in (1, 2, 4)}
+            e1, e2 = abs(f1 - ref), abs(f2 - ref)
+            row[name]["observed_order"] = math.log2(e1 / e2) if e1 > 0 and e2 > 0 else float("nan")
+        rows.append(row)
     return rows
 
 

@@ -270,14 +270,9 @@ def _check_workers(workers) -> int:
 
 
 def _check_out(out) -> Path:
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise ParameterError(f"--out = '{out}' exists and is not a folder")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ParameterError(f"--out = '{out}': '{parent}' is not a folder")
-            break
+    from .cli import _output_folder
+
+    path = _output_folder(str(out))
     runs = path / "runs"
     if runs.exists() and not runs.is_dir():
         raise ParameterError(f"--out = '{out}': '{runs}' exists and is not a folder")

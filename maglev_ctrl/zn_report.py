@@ -139,13 +139,7 @@ def tune(params: prm.Parameters, rule: str = "zn-pi", speed_kmh: float = 0.0,
         raise MaglevError(f"--rule = {rule!r} does not exist: choose one of {', '.join(RULES)}")
     step = progress or (lambda msg: None)
     loop = loop or Loop()
-    kd_needed = RULES[rule][2] is not None
-    if kd_needed and params.controller.kd == 0:
-        # a PID rule needs the derivative-filter states in the nonlinear model
-        params_model = params.replace(**{"controller.kd": 1e-12})
-    else:
-        params_model = params
-    model = Model(params_model)
+    model = Model(params)
     step("linearising")
     plant = linearize(model, speed_kmh, at)
     plant.info["frame_mass_kg"] = float(model.mass_vehicle[0])
@@ -164,7 +158,10 @@ def tune(params: prm.Parameters, rule: str = "zn-pi", speed_kmh: float = 0.0,
         others = margins_elsewhere(model, loop, gains, tf, plant)
         if check_speed_kmh is not None:
             step(f"nonlinear check at {check_speed_kmh:g} km/h")
-            nl = nonlinear_check(model, gains, check_speed_kmh, check_aero)
+            # a PID's derivative filter is a state of the nonlinear model only when kd > 0
+            check_model = (model if not gains["kd"] or model.layout.derivative
+                           else Model(params.replace(**{"controller.kd": gains["kd"]})))
+            nl = nonlinear_check(check_model, gains, check_speed_kmh, check_aero)
     tuning = Tuning(params, plant, loop, up, rule, gains, mg, eigs, nl, responses=resp,
                     other_points=others if up.applicable else [])
     if with_paper:
