@@ -11,9 +11,18 @@ __all__ = ["MaglevError", "ParameterError", "ContactError", "ConvergenceError", 
 
 
 class MaglevError(Exception):
-    """Base class; ``exit_code`` is what the CLI returns for it."""
+    """Base class; ``exit_code`` is what the CLI returns for it.
+
+    ``argument``: the name of the function argument the error is about (``"out"``,
+    ``"rule"``, ``"speed_kmh"`` ...), or None; the message names it the same way, and the
+    CLI replaces it by the flag the user typed.
+    """
 
     exit_code = 2
+
+    def __init__(self, message: str = "", *args, argument: str | None = None):
+        super().__init__(message, *args)
+        self.argument = argument
 
 
 class ParameterError(MaglevError, ValueError):

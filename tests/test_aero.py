@@ -24,9 +24,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from maglev_ctrl.aero import AeroTable, coefficient, load_table, loads
+from maglev_ctrl.physics.aero import AeroTable, coefficient, load_table, loads
 from maglev_ctrl.errors import ParameterError
-from maglev_ctrl.parameters import paper
+from maglev_ctrl.physics.parameters import paper
 
 HEADER = "alpha_deg,C_y,C_M\n"
 

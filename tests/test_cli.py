@@ -20,59 +20,19 @@ from __future__ import annotations
 import json
 import math
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import xarray as xr
 
+from conftest import SHORT, full_run_steps, one_line_error, open_nc, run_cli, write
 from maglev_ctrl import cli
-from maglev_ctrl.parameters import load, loads, paper
+from maglev_ctrl.physics.parameters import load, loads, paper
 
-SHORT = "[guideway]\nn_spans = 2\n"          # two spans: a full run takes ~1 s
 SUMMARY_KEYS = ("speed_kmh", "aero", "integrator", "dt", "steps", "a_v_max",
                 "a_mid_max_departure", "gap_min", "gap_max", "newton_iterations_max",
                 "unbalanced_max", "wall_time_s")
-
-
-def run_cli(*args, cwd: Path) -> subprocess.CompletedProcess:
-    """``python -m maglev_ctrl ARGS`` in ``cwd``, output captured as text."""
-    return subprocess.run([sys.executable, "-m", "maglev_ctrl", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
-
-
-def one_line_error(proc: subprocess.CompletedProcess, code: int) -> str:
-    """Check exit ``code`` and exactly one stderr line ``maglev-ctrl: error: ...``; return it."""
-    assert proc.returncode == code, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, f"expected one stderr line, got {proc.stderr!r}"
-    assert lines[0].startswith("maglev-ctrl: error:"), lines[0]
-    return lines[0]
-
-
-def write(path: Path, text: str | bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if isinstance(text, bytes):
-        path.write_bytes(text)
-    else:
-        path.write_text(text, encoding="utf-8")
-    return path
-
-
-def open_nc(path: Path) -> xr.Dataset:
-    with xr.open_dataset(path, engine="scipy") as ds:
-        return ds.load()
-
-
-def full_run_steps(n_spans: int, speed_kmh: float, dt: float) -> int:
-    """Steps of a complete run from the paper geometry: rear magnet from its start to the end."""
-    p = paper()
-    travel = (n_spans * p.guideway.span_length_m + p.simulation.departure_m
-              + p.simulation.approach_m + (p.vehicle.n_magnets - 1) * p.vehicle.magnet_spacing_m)
-    return math.ceil(travel / (speed_kmh / 3.6 * dt) - 1e-9)
 
 
 def assert_no_nan(ds: xr.Dataset) -> None:

@@ -1,15 +1,14 @@
 """The linearize and tune commands: files, exit codes, one-line errors."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
+from conftest import run_cli
+
 
 def _run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "maglev_ctrl", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
+    return run_cli(*args, cwd=cwd)
 
 
 def test_linearize_writes_named_matrices(tmp_path):
@@ -34,7 +33,7 @@ def test_tune_writes_sheet_and_params(tmp_path):
     d = json.loads((out / "zn.json").read_text())
     assert d["applicable"] and d["rule"] == "zn-pi" and d["nonlinear_check"]["passed"]
     assert d["Kp"] == pytest.approx(0.45 * d["K_cr"]) and d["Ki"] == pytest.approx(0.54 * d["K_cr"] / d["T_cr"])
-    from maglev_ctrl.parameters import load
+    from maglev_ctrl.physics.parameters import load
     tuned = load(tmp_path / "tuned.toml")
     assert tuned.controller.kp == pytest.approx(d["Kp"]) and tuned.guideway.n_spans == 2
     r = _run("simulate", "--params", str(tmp_path / "tuned.toml"), "--speed", "600", "--out",

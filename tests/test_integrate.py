@@ -11,22 +11,23 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl.integrate import NewmarkIntegrator, free_vibration, simulate
-from maglev_ctrl.model import CONTROL_INPUTS, Model
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.verify import moving_force
+from maglev_ctrl.solvers.newmark import NewmarkIntegrator
+from maglev_ctrl.solvers.route import free_vibration
+from maglev_ctrl.solvers.simulate import simulate
+from maglev_ctrl.physics.inputs import RunInputs
+from maglev_ctrl.physics.model import N_INPUTS, Model
+from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.solvers.moving_force import moving_force
 
 
 def _p(dt, tol=1e-12):
-    p = np.zeros(len(CONTROL_INPUTS))
-    p[1], p[7] = dt, tol
-    return p
+    return RunInputs(dt_s=dt, tol=tol).vector()
 
 
 def _sdof(mass, k, lam, beta=0.25, gamma=0.5):
     """m q'' = -k q together with y' = -lam y, through the generic collocation."""
     q, v, y = ca.SX.sym("q"), ca.SX.sym("v"), ca.SX.sym("y")
-    f, p = ca.SX.sym("f", 0), ca.SX.sym("p", len(CONTROL_INPUTS))
+    f, p = ca.SX.sym("f", 0), ca.SX.sym("p", N_INPUTS)
     rhs = ca.Function("sdof", [q, v, y, f, p], [-k * q, -lam * y, q])
     return NewmarkIntegrator(rhs, np.array([mass]), lambda _p: (ca.DM([1.0]), ca.DM([1.0])),
                              beta, gamma, 8)
@@ -117,10 +118,10 @@ def test_default_gains_levitate_100_to_700_kmh(paper_model, speed, aero):
     """The preset's gains keep every gap within +-10 mm of h0 over 12 spans."""
     run = simulate(paper_model, speed, aero=aero).raise_if_failed()
     s = run.summary
-    assert s["status"] == "ok" and s["steps"] > 1000
-    assert 0.020 < s["gap_min"] < s["gap_max"] < 0.040
+    assert s.status == "ok" and s.steps > 1000
+    assert 0.020 < s.gap_min < s.gap_max < 0.040
     assert np.all(np.isfinite(run.dataset.gap.values))
-    assert s["newton_iterations_max"] <= 4
+    assert s.newton_iterations_max <= 4
 
 
 @pytest.fixture(scope="module")
@@ -136,15 +137,15 @@ def test_newmark_matches_idas_at_300kmh(paper_model, reference_300, capsys):
     ref = reference_300.summary
     runs = {dt: simulate(paper_model, 300.0, aero=True, dt=dt).raise_if_failed().summary
             for dt in (1e-3, 5e-4, 2.5e-4)}
-    av_err = abs(runs[1e-3]["a_v_max"] / ref["a_v_max"] - 1)
-    am_err = {dt: abs(r["a_mid_max_departure"] / ref["a_mid_max_departure"] - 1)
+    av_err = abs(runs[1e-3].a_v_max / ref.a_v_max - 1)
+    am_err = {dt: abs(r.a_mid_max_departure / ref.a_mid_max_departure - 1)
               for dt, r in runs.items()}
     order = [math.log2(am_err[a] / am_err[b]) for a, b in ((1e-3, 5e-4), (5e-4, 2.5e-4))]
     with capsys.disabled():
-        print(f"\n  a_v,max: IDAS {ref['a_v_max']:.5f}, Newmark 1 ms {runs[1e-3]['a_v_max']:.5f} "
+        print(f"\n  a_v,max: IDAS {ref.a_v_max:.5f}, Newmark 1 ms {runs[1e-3].a_v_max:.5f} "
               f"({av_err:.2%})")
-        print("  a_mid,max departure: IDAS {:.4f}; Newmark ".format(ref["a_mid_max_departure"])
-              + ", ".join(f"{dt * 1e3:g} ms {runs[dt]['a_mid_max_departure']:.4f} ({e:.2%})"
+        print("  a_mid,max departure: IDAS {:.4f}; Newmark ".format(ref.a_mid_max_departure)
+              + ", ".join(f"{dt * 1e3:g} ms {runs[dt].a_mid_max_departure:.4f} ({e:.2%})"
                           for dt, e in am_err.items())
               + f"; observed order {order[0]:.2f}, {order[1]:.2f}")
     assert av_err <= 0.01

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from scipy import integrate, signal
 
-from maglev_ctrl.irregularity import (Components, HermiteProfile, evaluate, profile_function,
+from maglev_ctrl.physics.irregularity import (Components, HermiteProfile, evaluate, profile_function,
                                       psd, sample)
-from maglev_ctrl.parameters import Irregularity, paper
+from maglev_ctrl.physics.parameters import Irregularity, paper
 
 IR = paper().irregularity          # A_v 1.5e-7, Or 2.06e-6, Oc 0.825, 1-80 m, 400 components
 BAND = (2 * np.pi / IR.wavelength_max_m, 2 * np.pi / IR.wavelength_min_m)

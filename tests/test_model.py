@@ -10,10 +10,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl import aero as aero_mod
+from maglev_ctrl.physics import aero as aero_mod
 from maglev_ctrl.errors import EquilibriumError
-from maglev_ctrl.model import Model, kmh
-from maglev_ctrl.parameters import paper
+from maglev_ctrl.physics.model import Model, kmh
+from maglev_ctrl.physics.parameters import paper
 
 
 @pytest.fixture(scope="module")
@@ -31,13 +31,13 @@ def _weight(p):
 def test_equilibrium_aero_off_is_exact(model, speed):
     """Aero off: forces sum to the weight, every gap is h0 and every flux gamma0."""
     p = model.params
-    eq = model.equilibrium(model.p_vector(speed, aero_on=False))
+    eq = model.equilibrium(model.run_inputs(speed, aero_on=False))
     W = _weight(p)
-    assert abs(eq["G"].sum() - W) <= 1e-9 * W
-    np.testing.assert_allclose(eq["h"], p.magnet.nominal_gap_m, rtol=1e-12)
-    np.testing.assert_allclose(eq["y"][:p.vehicle.n_magnets], p.magnet.nominal_current_A
+    assert abs(eq.G.sum() - W) <= 1e-9 * W
+    np.testing.assert_allclose(eq.h, p.magnet.nominal_gap_m, rtol=1e-12)
+    np.testing.assert_allclose(eq.y[:p.vehicle.n_magnets], p.magnet.nominal_current_A
                                / p.magnet.nominal_gap_m, rtol=1e-12)
-    np.testing.assert_allclose(eq["i"], p.magnet.nominal_current_A, rtol=1e-12)
+    np.testing.assert_allclose(eq.i, p.magnet.nominal_current_A, rtol=1e-12)
 
 
 @pytest.mark.parametrize("speed", [300.0, 450.0, 700.0])
@@ -45,28 +45,28 @@ def test_equilibrium_with_aero_balances_weight_minus_lift(model, speed):
     """Aero on: sum of magnet forces = weight - steady lift (eq 13 at the trimmed pitch), and
     the magnet moments balance the aerodynamic pitching moment."""
     p = model.params
-    eq = model.equilibrium(model.p_vector(speed, aero_on=True))
+    eq = model.equilibrium(model.run_inputs(speed, aero_on=True))
     tab = aero_mod.load_table(p.aero.table)
-    alpha_deg = math.degrees(eq["qv"][3])              # car-body pitch
+    alpha_deg = math.degrees(eq.qv[3])              # car-body pitch
     q = 0.5 * p.aero.air_density_kg_m3 * kmh(speed) ** 2 * p.aero.frontal_area_m2
     lift = q * np.interp(alpha_deg, tab.alpha_deg, tab.c_y)
     moment = q * p.aero.reference_height_m * np.interp(alpha_deg, tab.alpha_deg, tab.c_m)
     W = _weight(p)
     assert lift > 0.005 * W     # the check is not vacuous (1.7 % of W at 300 km/h)
-    assert abs(eq["G"].sum() - (W - lift)) <= 1e-9 * W
+    assert abs(eq.G.sum() - (W - lift)) <= 1e-9 * W
     d = np.array(p.magnet_offsets_m)
-    assert abs(np.dot(d, eq["G"]) + moment) <= 1e-9 * W * p.vehicle.length_m
+    assert abs(np.dot(d, eq.G) + moment) <= 1e-9 * W * p.vehicle.length_m
     # suspension carries the lift: k_v l (u_v - u_b) = lift
     kh = p.vehicle.suspension_stiffness_N_m2 * p.vehicle.length_m
-    assert kh * (eq["qv"][2] - eq["qv"][0]) == pytest.approx(lift, rel=1e-9)
+    assert kh * (eq.qv[2] - eq.qv[0]) == pytest.approx(lift, rel=1e-9)
 
 
 def test_flux_only_law_has_no_equilibrium_under_lift():
     """The paper's law (g_h = g_d = 0) holds the flux, so it cannot carry a steady lift."""
     m = Model(paper().replace(**{"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0}))
-    assert m.equilibrium(m.p_vector(300, aero_on=False))["h"] == pytest.approx(0.03)
+    assert m.equilibrium(m.run_inputs(300, aero_on=False)).h == pytest.approx(0.03)
     with pytest.raises(EquilibriumError, match="gap_gain = 0"):
-        m.equilibrium(m.p_vector(300, aero_on=True))
+        m.equilibrium(m.run_inputs(300, aero_on=True))
 
 
 def _plant_jacobians(model, x, p):
@@ -87,7 +87,7 @@ def test_girder_first_frequency_from_the_model(model):
     lay = model.layout
     n2 = lay.n_second
     x = np.zeros(2 * n2 + lay.n_first)
-    _, J = _plant_jacobians(model, x, model.p_vector(0.1, aero_on=False))
+    _, J = _plant_jacobians(model, x, model.run_inputs(0.1, aero_on=False).vector())
     gi = np.arange(4, n2)
     Kq = -J[np.ix_(gi, gi)]
     Cq = -J[np.ix_(gi, n2 + gi)]
@@ -107,14 +107,14 @@ def test_plant_jacobian_matches_finite_differences(model):
     """CasADi's Jacobian of the plant equals central differences at a perturbed state."""
     lay = model.layout
     n2, n1 = lay.n_second, lay.n_first
-    p = model.p_vector(500, aero_on=True)
+    p = model.run_inputs(500, aero_on=True)
     eq = model.equilibrium(p)
     rng = np.random.default_rng(0)
     x = np.zeros(2 * n2 + n1)
-    x[:4] = eq["qv"] + rng.normal(scale=[1e-3, 1e-4, 1e-3, 1e-4])
-    x[2 * n2:] = eq["y"] * (1 + rng.normal(scale=1e-3, size=n1))
-    f, J = _plant_jacobians(model, x, p)
-    scale = np.concatenate([np.full(n2, 1e-4), np.full(n2, 1e-3), np.abs(eq["y"]) * 1e-4 + 1e-6])
+    x[:4] = eq.qv + rng.normal(scale=[1e-3, 1e-4, 1e-3, 1e-4])
+    x[2 * n2:] = eq.y * (1 + rng.normal(scale=1e-3, size=n1))
+    f, J = _plant_jacobians(model, x, p.vector())
+    scale = np.concatenate([np.full(n2, 1e-4), np.full(n2, 1e-3), np.abs(eq.y) * 1e-4 + 1e-6])
     Jfd = np.zeros_like(J)
     for j in range(len(x)):
         e = np.zeros_like(x)
@@ -136,13 +136,13 @@ def test_gap_sign_physical_and_paper_literal():
         z = np.zeros(K)
         qv = np.array([1e-3, 0, 0, 0])
         h = np.asarray(m.core(qv, np.zeros(4), guess["y"], z, z, z, z, z,
-                              m.p_vector(1, aero_on=False))[3]).ravel()
+                              m.run_inputs(1, aero_on=False).vector())[3]).ravel()
         np.testing.assert_allclose(h - 0.03, sign * 1e-3, rtol=1e-12)
         # girder deflection (down) brings the rail to the magnet: the physical gap closes;
         # paper_literal ignores the girder
         w = np.full(K, 2e-3)
         h = np.asarray(m.core(np.zeros(4), np.zeros(4), guess["y"], w, z, z, z, z,
-                              m.p_vector(1, aero_on=False))[3]).ravel()
+                              m.run_inputs(1, aero_on=False).vector())[3]).ravel()
         np.testing.assert_allclose(h - 0.03, 0.0 if literal else -2e-3, atol=1e-15)
 
 
@@ -153,7 +153,7 @@ def test_magnet_force_is_eq5(model):
     y = model.initial_guess()["y"].copy()
     y[:K] *= np.linspace(0.9, 1.1, K)
     z = np.zeros(K)
-    out = model.core(np.zeros(4), np.zeros(4), y, z, z, z, z, z, model.p_vector(1, aero_on=False))
+    out = model.core(np.zeros(4), np.zeros(4), y, z, z, z, z, z, model.run_inputs(1, aero_on=False).vector())
     G, h, i = (np.asarray(out[j]).ravel() for j in (2, 3, 5))
     kappa0 = _weight(p) / K * (0.03 / 25.0) ** 2
     np.testing.assert_allclose(G, kappa0 * (i / h) ** 2, rtol=1e-12)

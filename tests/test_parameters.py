@@ -22,7 +22,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from maglev_ctrl.errors import MaglevError, ParameterError
-from maglev_ctrl.parameters import (SECTIONS, Parameters, dumps, from_dict, load, loads,
+from maglev_ctrl.physics.parameters import (SECTIONS, Parameters, dumps, from_dict, load, loads,
                                     paper)
 
 G = 9.81

@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from maglev_ctrl import cli, stability
-from maglev_ctrl import parameters as prm
+from maglev_ctrl import cli
+from maglev_ctrl.studies import stability
+from maglev_ctrl.physics import parameters as prm
 from maglev_ctrl.errors import EquilibriumError, ParameterError
-from maglev_ctrl.linearise import linearize
-from maglev_ctrl.model import Model
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.tune import UNSTABLE_TOL, Loop, closed_loop_eigenvalues, margins
-from maglev_ctrl.zn_report import tune
+from maglev_ctrl.design.linearise import linearize
+from maglev_ctrl.physics.model import Model
+from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.design.crossings import UNSTABLE_TOL
+from maglev_ctrl.design.loop import Loop, closed_loop_eigenvalues
+from maglev_ctrl.design.margins import margins
+from maglev_ctrl.design.tuning import tune
 
 MARGINS = ("gm_lower", "gm_upper", "pm_deg", "delay_margin_s", "ms", "max_real_eig")
 
@@ -165,15 +168,15 @@ def test_lock_up_where_the_smallest_trimmed_force_falls_to_zero():
     assert lock.failure_mode == "lock-up" and lock.mode.startswith("magnet 1")
     assert lock.bracket_kmh[1] - lock.bracket_kmh[0] <= 1.0
     model = Model(P)
-    below = model.trim(model.p_vector(lock.speed_kmh - 0.5))
-    assert np.all(below["G"] > 0) and np.all(below["i"] > 0)
-    above = model.trim(model.p_vector(lock.speed_kmh + 0.5))
-    assert above["i"].min() < 0
-    at = model.trim(model.p_vector(lock.speed_kmh))
-    assert at["G"].min() < 1e-3 * model.G0
+    below = model.trim(model.run_inputs(lock.speed_kmh - 0.5))
+    assert np.all(below.G > 0) and np.all(below.i > 0)
+    above = model.trim(model.run_inputs(lock.speed_kmh + 0.5))
+    assert above.i.min() < 0
+    at = model.trim(model.run_inputs(lock.speed_kmh))
+    assert at.G.min() < 1e-3 * model.G0
     assert lock.steady["lift_N"] > 0 and lock.steady["load"].startswith("upward")
     with pytest.raises(EquilibriumError):
-        model.trim(model.p_vector(found[1].bracket_kmh[1] + 0.5))
+        model.trim(model.run_inputs(found[1].bracket_kmh[1] + 0.5))
 
 
 def test_lock_up_with_the_default_law_is_the_gap_closing():
@@ -186,8 +189,8 @@ def test_lock_up_with_the_default_law_is_the_gap_closing():
     model = Model(P)
     v = found[0].speed_kmh
     hmin = P.magnet.contact_gap_m
-    assert model.trim(model.p_vector(v - 0.5))["h"].min() > hmin
-    assert model.trim(model.p_vector(v + 0.5))["h"].min() < hmin
+    assert model.trim(model.run_inputs(v - 0.5)).h.min() > hmin
+    assert model.trim(model.run_inputs(v + 0.5)).h.min() < hmin
     assert found[0].steady["force_min_N"] > 0.15 * model.G0
     # the same boundary scales with the dynamic pressure: the preset's lock-up is sqrt(10) higher
     default = stability.critical_speeds(paper(), [0.0, 2000.0], verify=False, progress=False)
@@ -197,13 +200,6 @@ def test_lock_up_with_the_default_law_is_the_gap_closing():
 
 # ---- 4. the command ------------------------------------------------------------------------------
 
-def _parser():
-    ap = cli._Parser(prog="maglev-ctrl")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=cli._Parser)
-    stability.register(sub)
-    return ap
-
-
 def test_margins_command_writes_the_study(tmp_path, capsys):
     """``margins --speeds 0:1000:500 --aero-scale 10 --gains FILE``: margins.nc (dim
     speed_kmh, the margin variables with units; 1000 km/h on another trim branch recorded as
@@ -212,7 +208,7 @@ def test_margins_command_writes_the_study(tmp_path, capsys):
     gains = tmp_path / "tuned.toml"
     gains.write_text(prm.dumps(paper().replace(**{"controller.kp": 50.0, "controller.ki": 7000.0})))
     out = tmp_path / "study"
-    args = _parser().parse_args(["margins", "--speeds", "0:1000:500", "--aero-scale", "10",
+    args = cli.build_parser().parse_args(["margins", "--speeds", "0:1000:500", "--aero-scale", "10",
                                  "--gains", str(gains), "--out", str(out)])
     assert args.func(args) == 0
     printed = capsys.readouterr().out
@@ -247,7 +243,7 @@ def test_margins_command_writes_the_study(tmp_path, capsys):
 
 def test_margins_command_refuses_bad_input(tmp_path):
     """Bad --speeds and an unreadable --gains file are ParameterErrors (exit 2, one line)."""
-    ap = _parser()
+    ap = cli.build_parser()
     for argv, word in ((["--speeds", "100:0:5"], "--speeds"),
                        (["--speeds", "0:100:50", "--gains", str(tmp_path / "nope.toml")], "nope.toml"),
                        (["--speeds", "0:100:50", "--aero-scale", "-1"], "aero.scale")):

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import xarray as xr
 
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.study import claim_verdicts, paper_study
+from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.studies.paper import claim_verdicts, paper_study
 
 
 def _sweep(av_off, av_on, am_off, am_on, status=None):

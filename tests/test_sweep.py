@@ -24,44 +24,27 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import xarray as xr
 
-from maglev_ctrl.parameters import loads
-from maglev_ctrl.sweep import STATUS_CODES, main_for_tests, run_sweep
+from conftest import SHORT, one_line_error, write
+from conftest import cli_main as main_for_tests
+from maglev_ctrl.physics.parameters import loads
+from maglev_ctrl.studies.sweep import STATUS_CODES, run_sweep
 
-SHORT = "[guideway]\nn_spans = 2\n"
 RESPONSES = ("a_v_max", "a_mid_max_departure", "gap_min", "gap_max")
-RUNNER = ("import sys; from maglev_ctrl.sweep import main_for_tests; "
-          "sys.exit(main_for_tests(sys.argv[1:]))")
+RUNNER = "import sys; from maglev_ctrl.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
 def sweep_cli(*args) -> list[str]:
     return [sys.executable, "-c", RUNNER, "sweep", *map(str, args)]
 
 
-def write(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
-    return path
-
-
 def numbers(ds: xr.Dataset) -> xr.Dataset:
     """The dataset without the wall times (which differ from run to run)."""
     return ds.drop_vars("wall_time_s")
-
-
-def one_line_error(code: int, err: str, expected: int = 2) -> str:
-    assert code == expected, (code, err)
-    assert "Traceback" not in err, err
-    lines = err.splitlines()
-    assert len(lines) == 1, f"expected one stderr line, got {err!r}"
-    assert lines[0].startswith("maglev-ctrl"), lines[0]
-    assert "error:" in lines[0], lines[0]
-    return lines[0]
 
 
 # ---- resume after SIGKILL ---------------------------------------------------------------------
@@ -188,8 +171,8 @@ def test_failed_runs_are_recorded_and_the_sweep_finishes(tmp_path, capsys):
 def test_unexpected_error_stops_after_the_other_runs_and_is_retried(tmp_path, monkeypatch):
     """An exception that is not a MaglevError is not saved as a result: the other runs finish
     and are saved, the sweep raises SweepError (exit 6), a rerun computes only that run."""
-    from maglev_ctrl import integrate
-    from maglev_ctrl.sweep import SweepError
+    import maglev_ctrl.solvers.simulate as integrate
+    from maglev_ctrl.studies.sweep import SweepError
 
     real = integrate.simulate
 

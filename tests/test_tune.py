@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from maglev_ctrl.errors import MaglevError
-from maglev_ctrl.integrate import simulate
-from maglev_ctrl.linearise import LinearPlant, linearize
-from maglev_ctrl.model import Model
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.tune import (Loop, apply_rule, closed_loop_eigenvalues, margins,
-                              ultimate_point)
-from maglev_ctrl.zn_report import tune
+from maglev_ctrl.solvers.simulate import simulate
+from maglev_ctrl.design.linearise import LinearPlant, linearize
+from maglev_ctrl.physics.model import Model
+from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.design.crossings import apply_rule, ultimate_point
+from maglev_ctrl.design.loop import Loop, closed_loop_eigenvalues
+from maglev_ctrl.design.margins import margins
+from maglev_ctrl.design.tuning import tune
 
 
 @pytest.fixture(scope="module")
@@ -83,16 +84,15 @@ def test_linearisation_matches_finite_differences(model):
     lay = model.layout
     K, n2 = lay.n_magnets, lay.n_second
     keep = np.r_[np.arange(K), 2 * K + lay.n_deriv + np.arange(lay.n_delay)]
-    from maglev_ctrl.linearise import _mode_shapes_at
+    from maglev_ctrl.design.linearise import _mode_shapes_at
     Phi, dPhi = _mode_shapes_at(model, "midspan")
-    p = model.p_vector(400.0, aero_on=True)
-    p[[2, 3, 8]] = 0.0
+    p = model.run_inputs(400.0, aero_on=True).open_loop().vector()
 
     def f(x, u):
         y = np.zeros(lay.n_first)
         y[keep] = x[2 * n2:]
         F, yd, *_ = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, np.zeros(K), np.zeros(K),
-                                u + pl.trim["u"], p)
+                                u + pl.trim.u, p)
         return np.concatenate([x[n2:2 * n2], np.asarray(F).ravel() / model.mass_diagonal(),
                                np.asarray(yd).ravel()[keep]])
 
@@ -228,14 +228,14 @@ def test_tuned_gains_levitate(model, tuned, speed, aero):
     """Nonlinear closed loop with the Z-N gains stays levitated over 12 spans."""
     run = simulate(model, speed, aero=aero, gains=dict(kp=tuned["kp"], ki=tuned["ki"]))
     run.raise_if_failed()
-    assert 0.015 < run.summary["gap_min"] < run.summary["gap_max"] < 0.045
+    assert 0.015 < run.summary.gap_min < run.summary.gap_max < 0.045
 
 
 def test_tune_workflow_and_report(tmp_path):
     """The whole workflow writes zn.json with the required fields and the figures."""
-    from maglev_ctrl import zn_report
+    from maglev_ctrl.design import tuning_report
     t = tune(paper().replace(**{"guideway.n_spans": 2}), check_speed_kmh=250.0)
-    zn_report.write(t, tmp_path)
+    tuning_report.write(t, tmp_path)
     import json
     d = json.loads((tmp_path / "zn.json").read_text())
     for key in ("loop", "crossings", "stable_windows", "applicable", "reason", "K_cr", "T_cr",

@@ -19,9 +19,10 @@ import casadi as ca
 import numpy as np
 import xarray as xr
 
-from .integrate import NewmarkIntegrator, free_vibration
-from .model import CONTROL_INPUTS, Model, kmh
-from .parameters import Guideway
+from .newmark import NewmarkIntegrator
+from .route import free_vibration
+from ..physics.model import N_INPUTS, Model, kmh
+from ..physics.parameters import Guideway
 
 __all__ = ["moving_force_closed_form", "moving_force"]
 
@@ -89,7 +90,7 @@ def moving_force(model: Model, speed_kmh: float, force_N: float, dt: float | Non
     q, qd = ca.SX.sym("q", nm), ca.SX.sym("v", nm)
     y = ca.SX.sym("y", 0)
     f = ca.SX.sym("f", 2 * nm)               # mode shapes and slopes at the force
-    p = ca.SX.sym("p", len(CONTROL_INPUTS))
+    p = ca.SX.sym("p", N_INPUTS)
     Fg, w, _ = girder(q, qd, ca.DM([force_N]), f[:nm].T, f[nm:].T, p)
     rhs = ca.Function("girder_rhs", [q, qd, y, f, p], [Fg, ca.SX(0, 1), w])
     scale = abs(force_N) if force_N else model.G0
@@ -99,7 +100,7 @@ def moving_force(model: Model, speed_kmh: float, force_N: float, dt: float | Non
     t = np.arange(1, n_steps + 1) * dt
     phi, dphi = model.mode_shapes(v * t[None, :])
     fseq = np.vstack([np.asarray(phi), np.asarray(dphi)])
-    pvec = model.p_vector(speed_kmh, aero_on=False, dt=dt)
+    pvec = model.run_inputs(speed_kmh, aero_on=False, dt=dt).vector()
     Xs, diag, _ = nw.run_steps(np.zeros(nw.nX), fseq, pvec)
     time = np.concatenate([[0.0], t])
     qn = np.hstack([np.zeros((nm, 1)), Xs[:nm]]).T

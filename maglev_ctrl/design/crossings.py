@@ -1,4 +1,4 @@
-"""Ziegler-Nichols tuning done right on an open-loop-unstable plant, and loop verification.
+"""The ultimate-gain experiment done right on an open-loop-unstable plant, and the rules.
 
 The ultimate-gain experiment: close the named loop with a proportional gain k only and sweep
 k. Every gain at which a closed-loop eigenvalue crosses the imaginary axis is found from the
@@ -30,16 +30,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import control
 import numpy as np
-import scipy.linalg
 from scipy.optimize import brentq
 
-from .errors import MaglevError
-from .linearise import LinearPlant, close_loop, pid_matrices
+from ..errors import MaglevError
+from .linearise import LinearPlant
+from .loop import Loop, closed_loop_eigenvalues, loop_frequency_response
 
-__all__ = ["RULES", "Loop", "Crossing", "UltimatePoint", "gain_sweep", "ultimate_point",
-           "apply_rule", "Margins", "margins", "loop_frequency_response", "closed_loop_eigenvalues"]
+__all__ = ["RULES", "UNSTABLE_TOL", "Crossing", "UltimatePoint", "gain_sweep", "ultimate_point",
+           "apply_rule"]
 
 RULES = {
     "zn-p": (0.5, None, None),
@@ -51,83 +50,10 @@ RULES = {
     "tyreus-luyben-pid": (1 / 2.2, 2.2, 1 / 6.3),
 }
 
-#: the controller gains a sweep can run over (the others held at ``Loop.base``)
-SWEPT_GAINS = ("kp", "ki", "kd")
 
 #: a closed-loop eigenvalue counts as unstable when its real part exceeds this (1/s)
 UNSTABLE_TOL = 1e-7
 
-
-@dataclass(frozen=True)
-class Loop:
-    """Which loop is tuned: the gain ``k`` is swept on ``channels`` (default all magnets,
-    a common gain); the other magnets stay closed with ``others`` = (Kp, Ki, Kd)."""
-
-    channels: tuple[int, ...] | None = None
-    others: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    name: str = "flux-error PI of eq 7, gap-feedback reference closed, all magnets (common gain)"
-    swept: str = "kp"                                   # the gain of the ultimate-gain sweep
-    base: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (Kp, Ki, Kd) held while sweeping
-
-    def swept_gains(self, k: float) -> tuple[float, float, float]:
-        """(Kp, Ki, Kd) on the swept channels when the swept gain is ``k``."""
-        if self.swept not in SWEPT_GAINS:
-            raise MaglevError(f"swept gain = {self.swept!r}: choose one of {', '.join(SWEPT_GAINS)}")
-        g = list(self.base)
-        g[SWEPT_GAINS.index(self.swept)] = k
-        return tuple(g)
-
-    def channel_gains(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0) -> list[tuple]:
-        """(Kp, Ki, Kd) of each magnet: the swept gains on ``channels``, ``others`` elsewhere."""
-        chans = range(K) if self.channels is None else self.channels
-        return [(kp, ki, kd) if k in chans else tuple(self.others) for k in range(K)]
-
-    def controller(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3):
-        """The block-diagonal controller as a :class:`control.StateSpace`."""
-        return control.ss(*self.controller_matrices(K, kp, ki, kd, tf))
-
-    def controller_matrices(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
-                            tf: float = 1e-3) -> tuple:
-        """(A, B, C, D) of the controller: per magnet an integrator when Ki != 0 and a
-        derivative filter when Kd != 0 (:func:`~maglev_ctrl.linearise.pid_matrices`)."""
-        mats = [pid_matrices(*g, tf=tf) for g in self.channel_gains(K, kp, ki, kd)]
-        return (scipy.linalg.block_diag(*[m[0] for m in mats]) if any(m[0].size for m in mats)
-                else np.zeros((0, 0)),
-                _block_cols([m[1] for m in mats], K, rows=True),
-                _block_cols([m[2] for m in mats], K, rows=False),
-                np.diag([float(m[3][0, 0]) for m in mats]))
-
-    def frequency_response(self, K: int, omega: np.ndarray, kp: float, ki: float = 0.0,
-                           kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
-        """C(j w) (diagonal), shape (len(w), K, K): Kp + Ki/s + Kd s/(1 + Tf s) per magnet."""
-        s = 1j * np.asarray(omega)[:, None]
-        g = np.array(self.channel_gains(K, kp, ki, kd))
-        c = g[None, :, 0] + g[None, :, 1] / s + g[None, :, 2] * s / (1 + tf * s)
-        out = np.zeros((len(omega), K, K), complex)
-        idx = np.arange(K)
-        out[:, idx, idx] = c
-        return out
-
-
-def _block_cols(blocks, K, rows):
-    """Stack per-magnet B (n_i x 1) or C (1 x n_i) blocks block-diagonally."""
-    n = sum(b.shape[0] if rows else b.shape[1] for b in blocks)
-    M = np.zeros((n, K)) if rows else np.zeros((K, n))
-    i = 0
-    for k, b in enumerate(blocks):
-        m = b.shape[0] if rows else b.shape[1]
-        if rows:
-            M[i:i + m, k] = b[:, 0] if m else 0
-        else:
-            M[k, i:i + m] = b[0, :] if m else 0
-        i += m
-    return M
-
-
-def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float = 0.0,
-                            kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
-    """Eigenvalues (1/s) of the loop closed with the given gains."""
-    return np.linalg.eigvals(close_loop(plant, loop.controller_matrices(plant.K, kp, ki, kd, tf)))
 
 
 def _n_unstable(ev: np.ndarray) -> int:
@@ -224,21 +150,6 @@ def _frequency_check(plant: LinearPlant, loop: Loop, c: Crossing) -> float:
     return float(np.linalg.svd(np.eye(G.shape[0]) - G, compute_uv=False).min())
 
 
-def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, kp: float,
-                            ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
-    """G(jw) = C(jw) P(jw), shape (len(w), K, K); closed loop: det(I - G) = 0.
-
-    The return ratio in the negative-feedback convention is L = -G (critical point -1).
-    """
-    A, B, Ce = plant.A, plant.B, plant.Ce
-    Cs = loop.frequency_response(plant.K, omega, kp, ki, kd, tf)
-    n = A.shape[0]
-    out = []
-    for w, C in zip(omega, Cs):
-        P = Ce @ np.linalg.solve(1j * w * np.eye(n) - A, B)
-        out.append(C @ P)
-    return np.array(out)
-
 
 @dataclass
 class UltimatePoint:
@@ -320,78 +231,3 @@ def apply_rule(rule: str, K_cr: float, T_cr: float) -> dict:
     return dict(kp=kp, ki=ki, kd=kd)
 
 
-@dataclass
-class Margins:
-    """Stability margins of the loop closed with given gains (common gain on ``loop``)."""
-
-    gm_lower: float          # the loop stays stable for factors on the controller in
-    gm_upper: float          # (gm_lower, gm_upper); both 1.0 when unstable
-    pm_deg: float            # common phase change to instability (characteristic loci)
-    delay_margin_s: float    # common extra delay to instability
-    ms: float                # peak sensitivity, max_w sigma_max((I + L)^-1)
-    max_real_eig: float
-    crossover_rad_s: list
-    omega: np.ndarray = field(repr=False, default=None)
-    loci: np.ndarray = field(repr=False, default=None)   # eigenvalues of L(jw)
-
-    def to_json(self) -> dict:
-        return dict(gm_lower=self.gm_lower, gm_upper=self.gm_upper, pm_deg=self.pm_deg,
-                    delay_margin_s=self.delay_margin_s, ms=self.ms,
-                    max_real_eig=self.max_real_eig, crossover_rad_s=self.crossover_rad_s)
-
-
-def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.0,
-            tf: float = 1e-3, omega: np.ndarray | None = None) -> Margins:
-    """Gain margins (lower, upper), phase and delay margins and Ms of the closed loop.
-
-    Gain margins: the factors alpha on the whole controller at which a closed-loop eigenvalue
-    crosses the axis, from eigenvalues (as in :func:`gain_sweep`). Phase and delay margin: from
-    the characteristic loci l_i(jw) of L = -C P where |l_i| = 1 (a common phase or delay in
-    all channels). Ms: max over w of the largest singular value of (I + L)^-1.
-    """
-    ev = closed_loop_eigenvalues(plant, loop, kp, ki, kd, tf)
-    max_re = float(ev.real.max())
-
-    def eig_alpha(a):
-        return closed_loop_eigenvalues(plant, loop, a * kp, a * ki, a * kd, tf)
-
-    if _n_unstable(ev) > 0:
-        gm_lo = gm_hi = 1.0
-    else:
-        _, windows, _ = gain_sweep(None, loop, 1e-4, 1e4, 100, eig_fun=eig_alpha)
-        win = next((w for w in windows if w[0] <= 1.0 <= w[1]), (1.0, 1.0))
-        gm_lo, gm_hi = win
-    if omega is None:
-        omega = np.logspace(-2, 5, 3000)
-    G = loop_frequency_response(plant, loop, omega, kp, ki, kd, tf)
-    L = -G
-    loci = np.array([np.linalg.eigvals(m) for m in L])
-    mags = np.sort(np.abs(loci), axis=1)
-    pm, dm, cross = math.inf, math.inf, []
-    for j in range(mags.shape[1]):
-        s = mags[:, j] - 1.0
-        for i in np.nonzero(np.sign(s[:-1]) * np.sign(s[1:]) < 0)[0]:
-            # interpolate in log w, then take the locus with |l| nearest 1 there
-            t = s[i] / (s[i] - s[i + 1])
-            w = float(np.exp(np.log(omega[i]) + t * (np.log(omega[i + 1]) - np.log(omega[i]))))
-            Lw = -loop_frequency_response(plant, loop, np.array([w]), kp, ki, kd, tf)[0]
-            lam = np.linalg.eigvals(Lw)
-            l = lam[np.argmin(np.abs(np.abs(lam) - 1))]
-            theta = float(np.angle(l))                              # (-pi, pi]
-            pm = min(pm, abs(math.degrees(math.pi - abs(theta))))
-            lag = (theta - math.pi) % (2 * math.pi)                  # extra lag to reach -1
-            dm = min(dm, lag / w)
-            cross.append(w)
-    S = np.linalg.inv(np.eye(plant.K)[None, :, :] + L)
-    ms = float(np.max(np.linalg.svd(S, compute_uv=False)[:, 0]))
-    return Margins(float(gm_lo), float(gm_hi), float(pm), float(dm), ms, max_re,
-                   _distinct(cross), omega, loci)
-
-
-def _distinct(values, rel: float = 1e-6) -> list[float]:
-    """Sorted values with near-duplicates (relative ``rel``) merged."""
-    out = []
-    for v in sorted(values):
-        if not out or abs(v - out[-1]) > rel * max(abs(v), 1e-300):
-            out.append(float(v))
-    return out

@@ -20,7 +20,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .errors import ParameterError
+from ..errors import ParameterError
 from .parameters import Aero
 
 __all__ = ["AeroTable", "load_table", "coefficient", "loads"]

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 __all__ = [
     "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation",

@@ -16,17 +16,16 @@ so the return ratio in the usual negative-feedback convention is L(s) = -C(s) P(
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import control
 import numpy as np
 
-from .errors import MaglevError
-from .model import Model
+from ..errors import MaglevError
+from ..physics.model import N_INPUTS, Model
 
-__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "pid_matrices", "pi_controller",
-           "close_loop"]
+__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "linearisation_function"]
 
 OPERATING_POINTS = ("approach", "midspan")
 
@@ -37,7 +36,11 @@ class LinearPlant:
 
     ``sys``: :class:`control.StateSpace` with inputs ``u_k`` (V), outputs ``e_k`` (A/m) then
     ``h_k`` (m). ``x0``: the operating point (``[q, q', gamma, x_delay]``); ``trim``: the
-    model's trim dict; ``K``: number of magnets.
+    model's :class:`~maglev_ctrl.physics.trim.Trim`; ``K``: number of magnets. The other
+    fields describe the plant for reports: the loop delay (s) and its Pade order, the
+    gap-feedback gains inside the plant, the paper-literal switch, the levitation-frame mass
+    (kg), the vehicle weight (N), half the car length (m) and the nominal gap h0 (m); a
+    textbook plant built by hand may leave them at their defaults.
     """
 
     sys: control.StateSpace
@@ -50,7 +53,23 @@ class LinearPlant:
     at: str
     aero: bool
     K: int
-    info: dict = field(default_factory=dict)
+    delay_s: float = 0.0
+    pade_order: int = 0
+    gap_gain: float = 0.0
+    gap_rate_gain: float = 0.0
+    paper_literal: bool = False
+    frame_mass_kg: float = math.nan
+    weight_N: float = math.nan
+    half_length_m: float = 1.0
+    h0: float = math.nan
+
+    @property
+    def info(self) -> dict:
+        """The plant's description as written in ``linear.json``."""
+        return dict(delay_s=self.delay_s, pade_order=self.pade_order, gap_gain=self.gap_gain,
+                    gap_rate_gain=self.gap_rate_gain, paper_literal=self.paper_literal,
+                    trim_gap_m=[float(v) for v in self.trim.h],
+                    trim_u_V=[float(v) for v in self.trim.u])
 
     @property
     def A(self) -> np.ndarray:
@@ -110,16 +129,17 @@ def plant_state_indices(model: Model) -> np.ndarray:
 def linearisation_function(model: Model):
     """``linearisation(x, u, u_trim, Phi, dPhi, p) -> (A, B, C, D, x', [e; h])``, built once
     per model (kept on it) from ``Model.plant``: the open loop's Jacobians at any state."""
-    fun = model.__dict__.get("_linearisation")
-    if fun is not None:
-        return fun
+    return model.cached("linearisation", lambda: _build_linearisation(model))
+
+
+def _build_linearisation(model: Model):
     lay = model.layout
     K, n2 = lay.n_magnets, lay.n_second
     keep_y = plant_state_indices(model)
     x = ca.SX.sym("x", 2 * n2 + len(keep_y))
     u, u_trim = ca.SX.sym("u", K), ca.SX.sym("u_trim", K)
     Phi, dPhi = ca.SX.sym("Phi", K, lay.n_girder), ca.SX.sym("dPhi", K, lay.n_girder)
-    p = ca.SX.sym("p", model.p_vector(0.0).size)
+    p = ca.SX.sym("p", N_INPUTS)
     y = ca.SX.zeros(lay.n_first)
     for j, idx in enumerate(keep_y):
         y[int(idx)] = x[2 * n2 + j]
@@ -131,7 +151,6 @@ def linearisation_function(model: Model):
     fun = ca.Function("linearisation", [x, u, u_trim, Phi, dPhi, p],
                       [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(out, x),
                        ca.jacobian(out, u), xdot, out])
-    model.__dict__["_linearisation"] = fun
     return fun
 
 
@@ -151,20 +170,21 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
         plant); the PI gains do not enter the plant
     """
     if at not in OPERATING_POINTS:
-        raise MaglevError(f"--at = {at!r}: choose one of {', '.join(OPERATING_POINTS)}")
+        raise MaglevError(f"at = {at!r}: choose one of {', '.join(OPERATING_POINTS)}",
+                          argument="at")
     if not (0.0 <= speed_kmh <= 2000.0) or not math.isfinite(speed_kmh):
-        raise MaglevError(f"--speed = {speed_kmh!r} is out of range: allowed >= 0 and <= 2000 (km/h)")
+        raise MaglevError(f"speed_kmh = {speed_kmh!r} is out of range: allowed >= 0 and <= 2000 "
+                          "(km/h)", argument="speed_kmh")
     lay = model.layout
     K, n2 = lay.n_magnets, lay.n_second
-    p = model.p_vector(speed_kmh, aero_on=aero, gains=gains)
+    p = model.run_inputs(speed_kmh, aero_on=aero, gains=gains)
     Phi, dPhi = _mode_shapes_at(model, at)
     trim = model.trim(p, Phi, integral=True)
     keep_y = plant_state_indices(model)
-    p_open = np.array(p)
-    p_open[[2, 3, 8]] = 0.0                     # Kp = Ki = Kd = 0: the PI is outside
-    x0 = np.concatenate([trim["q"], np.zeros(n2), trim["y"][keep_y]])
+    p_open = p.open_loop().vector()             # Kp = Ki = Kd = 0: the PI is outside
+    x0 = np.concatenate([trim.q, np.zeros(n2), trim.y[keep_y]])
     jac = linearisation_function(model)
-    A, B, C, D, xd0, out0 = (np.asarray(a) for a in jac(x0, np.zeros(K), trim["u"], Phi, dPhi,
+    A, B, C, D, xd0, out0 = (np.asarray(a) for a in jac(x0, np.zeros(K), trim.u, Phi, dPhi,
                                                          p_open))
     if np.max(np.abs(xd0[:n2])) > 0 or not np.allclose(xd0.ravel()[n2:], 0, atol=1e-6):
         raise MaglevError(f"the operating point is not an equilibrium (max |x'| = "
@@ -176,58 +196,10 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
     outputs = [f"e_{k + 1}" for k in range(K)] + [f"h_{k + 1}" for k in range(K)]
     sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
                      name=f"maglev_{at}_{speed_kmh:g}kmh".replace(".", "p").replace("-", "m"))
-    info = dict(delay_s=model.params.controller.loop_delay_s, pade_order=lay.pade_order,
-                gap_gain=float(p[4]), gap_rate_gain=float(p[5]),
-                paper_literal=model.params.simulation.paper_literal,
-                trim_gap_m=[float(v) for v in trim["h"]], trim_u_V=[float(v) for v in trim["u"]])
-    return LinearPlant(sys, states, inputs, outputs, x0, trim, float(speed_kmh), at,
-                       bool(p[6]), K, info)
-
-
-def pid_matrices(kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) -> tuple:
-    """(A, B, C, D) of one magnet's u = (Kp + Ki/s + Kd s/(1 + Tf s)) e.
-
-    States: the integral z (when Ki != 0) and the derivative filter (when Kd != 0), exactly
-    the controller states of the nonlinear model.
-    """
-    a, b, c = [], [], []
-    if ki:
-        a.append(0.0), b.append(1.0), c.append(ki)
-    if kd:
-        a.append(-1.0 / tf), b.append(1.0 / tf), c.append(-kd / tf)
-    d = kp + (kd / tf if kd else 0.0)
-    return (np.diag(a).reshape(len(a), len(a)), np.array(b, float).reshape(-1, 1),
-            np.array(c, float).reshape(1, -1), np.array([[d]]))
-
-
-def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
-                  tf: float = 1e-3) -> control.StateSpace:
-    """The same PI(D) on every one of K magnets (:func:`pid_matrices`), as a StateSpace."""
-    A, B, C, D = pid_matrices(kp, ki, kd, tf)
-    I = np.eye(K)
-    if A.size == 0:
-        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), D[0, 0] * I)
-    return control.ss(np.kron(I, A), np.kron(I, B), np.kron(I, C), D[0, 0] * I)
-
-
-def close_loop(plant: LinearPlant, controller: control.StateSpace,
-               channels: list[int] | None = None) -> np.ndarray:
-    """State matrix of the loop closed with ``u = controller(e)`` (positive sign, eq 7);
-    ``controller`` is a StateSpace or its ``(A, B, C, D)``.
-
-    ``channels``: magnets whose loop is closed (default all). Returns ``A_cl`` with states
-    ``[plant, controller]``.
-    """
-    K = plant.K
-    A, B, Ce = plant.A, plant.B, plant.Ce
-    if isinstance(controller, tuple):
-        Ac, Bc, Cc, Dc = controller
-    else:
-        Ac, Bc, Cc, Dc = (np.asarray(m) for m in (controller.A, controller.B, controller.C,
-                                                  controller.D))
-    if channels is not None:
-        mask = np.zeros((K, K))
-        for k in channels:
-            mask[k, k] = 1.0
-        B = B @ mask
-    return np.block([[A + B @ Dc @ Ce, B @ Cc], [Bc @ Ce, Ac]])
+    P = model.params
+    return LinearPlant(sys, states, inputs, outputs, x0, trim, float(speed_kmh), at, p.aero, K,
+                       delay_s=P.controller.loop_delay_s, pade_order=lay.pade_order,
+                       gap_gain=float(p.gap_gain), gap_rate_gain=float(p.gap_rate_gain),
+                       paper_literal=P.simulation.paper_literal,
+                       frame_mass_kg=float(model.mass_vehicle[0]), weight_N=float(model.weight_N),
+                       half_length_m=P.vehicle.length_m / 2, h0=P.magnet.nominal_gap_m)

@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import irregularity as irr
-from . import parameters as prm
-from .errors import MaglevError
+from ..physics import irregularity as irr
+from ..physics import parameters as prm
+from ..errors import MaglevError
 
 __all__ = ["paper_study", "CLAIMS", "claim_verdicts", "band_ratios", "flipped_table"]
 
@@ -144,7 +144,7 @@ def claim_verdicts(ds: xr.Dataset, h0: float, sensitivity: list[dict] | None = N
 def flipped_table(table_path: str, out_csv: Path) -> Path:
     """The same coefficients mirrored in alpha (C(alpha) -> C(-alpha)): equal values at 0,
     opposite slopes dC/dalpha. Written as a CSV the model can read."""
-    from .aero import load_table
+    from ..physics.aero import load_table
 
     t = load_table(table_path)
     a = -t.alpha_deg[::-1]
@@ -166,8 +166,8 @@ class StudyResult:
 def step_size_check(params: prm.Parameters, speeds, dt: float) -> list[dict]:
     """a_v,max and departure a_max at dt, dt/2, dt/4; errors against dt/4 extrapolated
     (Richardson, second order) at each speed."""
-    from .integrate import simulate
-    from .model import Model
+    from ..solvers.simulate import simulate
+    from ..physics.model import Model
 
     model = Model(params)
     rows = []
@@ -175,7 +175,7 @@ def step_size_check(params: prm.Parameters, speeds, dt: float) -> list[dict]:
         vals = {}
         for div in (1, 2, 4):
             s = simulate(model, v, aero=True, dt=dt / div).summary
-            vals[div] = (s["a_v_max"], s["a_mid_max_departure"])
+            vals[div] = (s.a_v_max, s.a_mid_max_departure)
         row = dict(speed_kmh=float(v), aero=True)
         for j, name in enumerate(("a_v_max", "a_mid_max_departure")):
             f1, f2, f4 = (vals[d][j] for d in (1, 2, 4))
@@ -195,7 +195,7 @@ def _figures(ds: xr.Dataset, params: prm.Parameters, out: Path, sens: list[dict]
     import matplotlib.pyplot as plt
     from scipy.signal import welch
 
-    from .model import Model
+    from ..physics.model import Model
 
     names = []
     # Fig. 5: the profile under the vehicle's path and its PSD against eq 14
@@ -293,7 +293,7 @@ def paper_study(params: prm.Parameters, out: str | Path, quick: bool = False,
                 dt: float | None = None, workers: int | None = None,
                 scheduler: str | None = None, progress: bool = True) -> StudyResult:
     """Run the whole paper study and write its files into ``out`` (see module docstring)."""
-    from . import zn_report
+    from ..design import tuning as zn_tuning, tuning_report
     from .sweep import run_sweep
 
     out = Path(out)
@@ -303,12 +303,12 @@ def paper_study(params: prm.Parameters, out: str | Path, quick: bool = False,
     if dt is not None:
         params = params.replace(**{"simulation.dt_s": dt})
     dt = params.simulation.dt_s
-    tuning = zn_report.tune(params, "zn-pi", 0.0, "approach",
+    tuning = zn_tuning.tune(params, rule="zn-pi", speed_kmh=0.0, at="approach",
                             check_speed_kmh=None if quick else 300.0)
     if not tuning.ultimate.applicable:
         raise MaglevError("Ziegler-Nichols does not apply to these parameters: "
                           + tuning.ultimate.reason)
-    zn_report.write(tuning, out / "tuning")
+    tuning_report.write(tuning, out / "tuning")
     (out / "zn_report.md").write_text((out / "tuning" / "zn_report.md").read_text().replace(
         "](", "](tuning/"))
     tuned = tuning.tuned_params()
@@ -319,7 +319,7 @@ def paper_study(params: prm.Parameters, out: str | Path, quick: bool = False,
     ds = run_sweep(tuned, speeds, aero=("on", "off"), out=out / "sweep_runs", workers=workers,
                    scheduler=scheduler, progress=progress)
     timings["sweep_s"] = time.perf_counter() - t1
-    from .cli import write_netcdf
+    from ..files import write_netcdf
     write_netcdf(out / "sweep.nc", ds)
     t2 = time.perf_counter()
     sens_speeds = np.array([300.0, 500.0, 700.0]) if quick else np.arange(400.0, 700.01, 50.0)

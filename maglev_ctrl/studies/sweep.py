@@ -57,9 +57,9 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ContactError, ConvergenceError, EquilibriumError, MaglevError, ParameterError
+from ..errors import ContactError, ConvergenceError, EquilibriumError, MaglevError, ParameterError
 
-__all__ = ["run_sweep", "register", "params_hash", "STATUS_CODES", "SweepError", "main_for_tests"]
+__all__ = ["run_sweep", "params_hash", "STATUS_CODES", "RESPONSES", "SweepError"]
 
 #: status of a run -> integer code stored in ``sweep.nc`` (``status`` variable)
 STATUS_CODES = {"ok": 0, "ContactError": 1, "ConvergenceError": 2, "EquilibriumError": 3,
@@ -106,9 +106,9 @@ _lock = threading.Lock()      # one run at a time per process (CasADi Functions 
 def _model_for(params):
     """``(Model, build time s)``: from this process's cache, or built (with the Newmark step
     compiled and the irregularity tabulated) and cached, least recently used out."""
-    from .integrate import newmark_for
-    from .model import Model
-    from .parameters import dumps
+    from ..solvers.newmark import newmark_for
+    from ..physics.model import Model
+    from ..physics.parameters import dumps
 
     key = dumps(params)
     model = _models.get(key)
@@ -127,8 +127,8 @@ def _model_for(params):
 
 def _run_task(task: _Task) -> dict:
     """One run -> its record (what is saved in ``runs/``). MaglevErrors become a status."""
-    from . import __version__
-    from .integrate import simulate
+    from .._version import __version__
+    from ..solvers.simulate import simulate
 
     with _lock:
         record = dict(speed_kmh=float(task.speed_kmh), aero=task.aero, seed=int(task.seed),
@@ -147,13 +147,13 @@ def _run_task(task: _Task) -> dict:
             record["wall_time_s"] = time.perf_counter() - t0
             return record
         s = run.summary
-        record["wall_time_s"] = float(s["wall_time_s"])
-        record["steps"] = int(s["steps"])
+        record["wall_time_s"] = float(s.wall_time_s)
+        record["steps"] = int(s.steps)
         if run.error is not None:
             _failed(record, run.error)
         else:
             for k in RESPONSES:
-                record[k] = float(s[k])
+                record[k] = float(getattr(s, k))
         return record
 
 
@@ -170,7 +170,7 @@ def params_hash(params, gains: dict | None = None) -> str:
     """Hash of what decides a sweep's results: the parameters without the fields each run
     sets itself (``irregularity.seed``, ``simulation.speed_kmh``, ``aero.enabled``), the
     gains override, and the bytes of a custom ``aero.table`` file."""
-    from .parameters import dumps
+    from ..physics.parameters import dumps
 
     neutral = params.replace(**{"irregularity.seed": 0, "simulation.speed_kmh": 300.0,
                                 "aero.enabled": True})
@@ -270,9 +270,9 @@ def _check_workers(workers) -> int:
 
 
 def _check_out(out) -> Path:
-    from .cli import _output_folder
+    from ..files import check_output_folder
 
-    path = _output_folder(str(out))
+    path = check_output_folder(str(out), "--out")
     runs = path / "runs"
     if runs.exists() and not runs.is_dir():
         raise ParameterError(f"--out = '{out}': '{runs}' exists and is not a folder")
@@ -292,7 +292,7 @@ def _run_file(runs: Path, key: tuple) -> Path:
 
 def _clean(record: dict) -> dict:
     """The record as it reads back from its JSON file (non-finite numbers -> None)."""
-    from .zn_report import json_clean
+    from ..files import json_clean
 
     return json.loads(json.dumps(json_clean(record)))
 
@@ -320,7 +320,7 @@ def _existing_runs(runs: Path, want_hash: str, out: Path) -> dict:
 
 
 def _json(path: Path, data: dict) -> None:
-    from .cli import write_json
+    from ..files import write_json
 
     write_json(path, data)
 
@@ -479,8 +479,8 @@ def run_sweep(params, speeds_kmh, aero=("on", "off"), seeds=None, out="out/sweep
 
 def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start_method) -> _Plan:
     """Check every input (ParameterError, one line) and find what is already saved."""
-    from .aero import load_table
-    from .parameters import Parameters
+    from ..physics.aero import load_table
+    from ..physics.parameters import Parameters
 
     if not isinstance(params, Parameters):
         raise ParameterError(f"params must be a Parameters object, not {type(params).__name__}")
@@ -562,8 +562,8 @@ class _Progress:
 
 
 def _execute(plan: _Plan, client, address, progress: bool, t_start: float):
-    from .cli import _atomic_write, write_netcdf
-    from .parameters import dumps
+    from ..files import atomic_write as _atomic_write, write_netcdf
+    from ..physics.parameters import dumps
 
     pr = _Progress(plan, progress)
     t0 = time.perf_counter()
@@ -635,8 +635,8 @@ def _dataset(done: dict, speeds, aeros, seeds, h: str, params):
     import numpy as np
     import xarray as xr
 
-    from . import __version__
-    from .parameters import dumps
+    from .._version import __version__
+    from ..physics.parameters import dumps
 
     shape = (len(speeds), len(aeros), len(seeds))
     values = {k: np.full(shape, np.nan) for k in (*RESPONSES, "wall_time_s")}
@@ -670,79 +670,3 @@ def _dataset(done: dict, speeds, aeros, seeds, h: str, params):
                  failed_runs="NaN in a_v_max, a_mid_max_departure, gap_min, gap_max; see status",
                  parameters=dumps(params))
     return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
-# ---- command line -----------------------------------------------------------------------------
-
-def register(subparsers) -> None:
-    """Add ``sweep`` to the ``maglev-ctrl`` subcommands."""
-    sp = subparsers.add_parser(
-        "sweep", help="resumable sweep over speed x aero x irregularity seed",
-        description="Every (speed, aero, seed) run, saved one by one in DIR/runs; rerun with the "
-                    "same --out to finish a sweep that stopped. Writes DIR/sweep.nc and "
-                    "DIR/summary.json.")
-    sp.add_argument("--speeds", required=True, help="START:STOP:STEP or one speed, km/h")
-    sp.add_argument("--aero", choices=("on", "off", "both"), default="both",
-                    help="aerodynamic loads (default both)")
-    sp.add_argument("--seeds", type=int, default=None,
-                    help="irregularity seeds 1..N (default: the parameters' own seed)")
-    sp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
-    sp.add_argument("--workers", type=int, default=None,
-                    help="local worker processes (default: the number of CPUs)")
-    sp.add_argument("--scheduler", default=None,
-                    help="run on a Dask cluster: the scheduler's address, tcp://HOST:PORT")
-    sp.add_argument("--no-progress", action="store_true", help="no progress bar")
-    sp.add_argument("--out", required=True, help="output folder (resumed if it holds runs)")
-    sp.set_defaults(func=cmd_sweep)
-
-
-def cmd_sweep(args) -> int:
-    from .cli import _load_params
-    from .grid import parse_speeds
-
-    speeds = parse_speeds(args.speeds, "--speeds")
-    if args.seeds is not None and args.seeds < 1:
-        raise ParameterError(f"--seeds = {args.seeds}: must be >= 1")
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers = {args.workers}: must be >= 1")
-    if args.scheduler is not None and not str(args.scheduler).strip():
-        raise ParameterError("--scheduler: give the scheduler's address, tcp://HOST:PORT")
-    params = _load_params(args)
-    aero = ("on", "off") if args.aero == "both" else (args.aero,)
-    ds = run_sweep(params, speeds, aero=aero, seeds=args.seeds, out=args.out,
-                   workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
-    s = json.loads((Path(args.out) / "summary.json").read_text())
-    ex = s["executor"]
-    where = (f"Dask cluster {ex['scheduler']}" if ex["kind"] == "dask" else
-             _plural(ex["workers"], "worker")
-             + (f" ({ex['start_method']})" if ex["start_method"] else ""))
-    n = _plural
-    print(f"sweep: {n(s['n_runs'], 'run')} ({n(ds.sizes['speed_kmh'], 'speed')} x "
-          f"{ds.sizes['aero']} aero x {n(ds.sizes['seed'], 'seed')}), {s['n_computed']} computed, "
-          f"{s['n_reused']} reused, in {s['wall_time_s']:.1f} s on {where}: "
-          f"{s['runs_per_second']:.3g} runs/s")
-    if s["failed"]:
-        print(f"  {s['n_failed']} failed:")
-        for f in s["failed"]:
-            print(f"    {f['speed_kmh']:g} km/h, aero {f['aero']}, seed {f['seed']}: {f['reason']}")
-    out = Path(args.out)
-    print(f"  wrote {out / 'sweep.nc'} and {out / 'summary.json'} (runs in {out / 'runs'})")
-    return 0
-
-
-def _plural(count: int, word: str) -> str:
-    return f"{count} {word}{'' if count == 1 else 's'}"
-
-
-def main_for_tests(argv: list[str] | None = None) -> int:
-    """``maglev-ctrl`` with only the ``sweep`` subcommand, as ``cli.main`` runs it: returns
-    the exit code (argparse errors included) instead of exiting."""
-    from .cli import _Parser, run
-
-    ap = _Parser(prog="maglev-ctrl")
-    register(ap.add_subparsers(dest="command", required=True, parser_class=_Parser))
-    return run(ap, argv)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main_for_tests())

@@ -45,15 +45,17 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import parameters as prm
-from .errors import EquilibriumError, MaglevError, ParameterError
-from .linearise import LinearPlant, close_loop, linearize
-from .model import Model
-from .tune import UNSTABLE_TOL, Loop, closed_loop_eigenvalues, margins
+from ..physics import parameters as prm
+from ..errors import EquilibriumError, MaglevError, ParameterError
+from ..design.linearise import LinearPlant, linearize
+from ..physics.model import Model
+from ..design.crossings import UNSTABLE_TOL
+from ..design.loop import Loop, close_loop, closed_loop_eigenvalues
+from ..design.margins import margins
 
 __all__ = ["FAILURE_MODES", "CriticalSpeed", "StabilityStudy", "margins_vs_speed",
            "critical_speeds", "verify_critical_speed", "critical_speed_map", "run_study",
-           "write_study", "margin_study", "register", "loop_gains"]
+           "write_study", "margin_study", "loop_gains"]
 
 #: failure modes as Wu et al. (2021) name them, by the ``kind`` that produces them
 FAILURE_MODES = {
@@ -201,17 +203,17 @@ def _dominant_dof(pl: LinearPlant, vec: np.ndarray, names: list[str]) -> tuple[s
     heave in m, pitch times l/2 (m at the car ends), girder modal coordinates in m; a mode
     whose relative flux change is ten times its relative gap change is a flux-loop mode."""
     P = pl.trim
-    n2 = len(P["q"])
+    n2 = len(P.q)
     mech = np.abs(vec[:n2]).astype(float)
     scale = np.ones(n2)
     for j, n in enumerate(names[:n2]):
         if n.startswith("theta"):
-            scale[j] = pl.info.get("half_length_m", 1.0)
+            scale[j] = pl.half_length_m
     mech = mech * scale
     j = int(np.argmax(mech))
     flux = [i for i, n in enumerate(names) if n.startswith("gamma_")]
-    h0 = pl.info.get("h0", 0.03)
-    gamma0 = float(np.mean(P["y"][:pl.K]))
+    h0 = pl.h0
+    gamma0 = float(np.mean(P.y[:pl.K]))
     rel_flux = float(np.max(np.abs(vec[flux]))) / max(gamma0, 1e-12) if flux else 0.0
     rel_gap = float(mech.max()) / h0
     if rel_flux > 10 * rel_gap:
@@ -225,21 +227,17 @@ def _dominant_dof(pl: LinearPlant, vec: np.ndarray, names: list[str]) -> tuple[s
 def _steady_loads(model: Model, pl: LinearPlant) -> dict:
     """Steady aerodynamic lift (N, up) and moment (N m, nose up) at a trim: the model's own
     vehicle forces with aero on minus those with aero off, at the same state."""
-    p = model.p_vector(float(pl.speed_kmh), aero_on=True)
+    p = model.run_inputs(float(pl.speed_kmh), aero_on=True)
     K = model.layout.n_magnets
     z = np.zeros(K)
     tr = pl.trim
-    args = (tr["qv"], np.zeros(4), tr["y"], z, z, z, z, z)
-    on = np.asarray(model.core(*args, p)[0]).ravel()
-    p[6] = 0.0
-    off = np.asarray(model.core(*args, p)[0]).ravel()
+    args = (tr.qv, np.zeros(4), tr.y, z, z, z, z, z)
+    on = np.asarray(model.core(*args, p.vector())[0]).ravel()
+    off = np.asarray(model.core(*args, p.replace(aero_on=0.0).vector())[0]).ravel()
     d = (on - off) if pl.aero else np.zeros(4)
     return dict(lift_N=float(d[0] + d[2]), moment_Nm=float(d[1] + d[3]))
 
 
-def _annotate(model: Model, pl: LinearPlant) -> None:
-    pl.info.setdefault("half_length_m", model.params.vehicle.length_m / 2)
-    pl.info.setdefault("h0", model.params.magnet.nominal_gap_m)
 
 
 # ---- 1. margins over speed --------------------------------------------------------------------
@@ -318,7 +316,6 @@ def margins_vs_speed(params: prm.Parameters, speeds_kmh, gains: dict | None = No
             eigs.append(None)
             continue
         pl = pt.plant
-        _annotate(model, pl)
         m = margins(pl, Loop(), g["kp"], g["ki"], g["kd"], tf)
         for k in MARGIN_VARS:
             data[k][i] = getattr(m, k)
@@ -328,13 +325,13 @@ def margins_vs_speed(params: prm.Parameters, speeds_kmh, gains: dict | None = No
         extra["max_real_eig_vehicle"][i] = float(ev[~uncoupled].real.max())
         tr = pl.trim
         loads = _steady_loads(model, pl)
-        extra["gap_min_m"][i], extra["gap_max_m"][i] = float(tr["h"].min()), float(tr["h"].max())
-        extra["force_min_N"][i], extra["force_max_N"][i] = float(tr["G"].min()), float(tr["G"].max())
-        extra["current_min_A"][i] = float(tr["i"].min())
+        extra["gap_min_m"][i], extra["gap_max_m"][i] = float(tr.h.min()), float(tr.h.max())
+        extra["force_min_N"][i], extra["force_max_N"][i] = float(tr.G.min()), float(tr.G.max())
+        extra["current_min_A"][i] = float(tr.i.min())
         extra["lift_N"][i], extra["moment_Nm"][i] = loads["lift_N"], loads["moment_Nm"]
         extra["lift_to_weight"][i] = loads["lift_N"] / model.weight_N
-        extra["pitch_body_deg"][i] = math.degrees(float(tr["qv"][3]))
-        extra["heave_frame_m"][i] = float(tr["qv"][0])
+        extra["pitch_body_deg"][i] = math.degrees(float(tr.qv[3]))
+        extra["heave_frame_m"][i] = float(tr.qv[0])
     bar.close()
     tracked = _track(eigs)
     ds = xr.Dataset(
@@ -470,9 +467,9 @@ def _steady_summary(scan: _Scan, pl: LinearPlant) -> dict:
                       else "no") + " lift, " + ("nose-up" if loads["moment_Nm"] > 0 else
                                                 "nose-down" if loads["moment_Nm"] < 0 else "no")
                 + " moment",
-                gap_min_m=float(tr["h"].min()), force_min_N=float(tr["G"].min()),
-                current_min_A=float(tr["i"].min()),
-                pitch_body_deg=math.degrees(float(tr["qv"][3])))
+                gap_min_m=float(tr.h.min()), force_min_N=float(tr.G.min()),
+                current_min_A=float(tr.i.min()),
+                pitch_body_deg=math.degrees(float(tr.qv[3])))
 
 
 def _eigen_crossings(scan: _Scan, pts: list[_Point], g: dict, tf: float, tol: float,
@@ -502,7 +499,6 @@ def _eigen_crossings(scan: _Scan, pts: list[_Point], g: dict, tf: float, tol: fl
         v = 0.5 * (a + b)
         pm = scan.point(v)
         pl = pm.plant if pm.ok else scan.point(b).plant
-        _annotate(scan.model, pl)
         gg = {k: factor * g[k] for k in ("kp", "ki", "kd")}
         ev, vec, _, names = _mode_info(pl, gg, tf)
         # the crossing eigenvalue: the (m+1)-th largest real part, m = unstable count on the
@@ -531,9 +527,9 @@ def _no_trim_diagnosis(scan: _Scan, pl: LinearPlant, g: dict | None, tf: float) 
     reaching zero: static instability), or neither (the trim's Newton, started from the
     standstill state, finds nothing: possibly the solver's limit, not the physics)."""
     tr = pl.trim
-    hmin = float(tr["h"].min())
-    alpha = math.degrees(float(tr["qv"][3] if scan.params.aero.applied_to == "car_body"
-                               and not scan.params.simulation.paper_literal else tr["qv"][1]))
+    hmin = float(tr.h.min())
+    alpha = math.degrees(float(tr.qv[3] if scan.params.aero.applied_to == "car_body"
+                               and not scan.params.simulation.paper_literal else tr.qv[1]))
     tab = scan.model.table.alpha_deg
     beyond = (f"; the angle of attack ({alpha:.3g} deg) is beyond the aerodynamic table "
               f"({tab[0]:g} to {tab[-1]:g} deg, held constant outside)"
@@ -584,7 +580,7 @@ def _lock_up(scan: _Scan, pts: list[_Point], tol: float, g: dict | None = None,
         a, b = _bisect(lambda v: scan.point(v).ok, lo, end.speed_kmh, tol)
         hi_ok = a
         reason = scan.point(b).reason or scan.point(end.speed_kmh).reason
-        cs = located("no-trim", a, b, lambda tr: np.argmin(tr["h"]),
+        cs = located("no-trim", a, b, lambda tr: np.argmin(tr.h),
                      "no trimmed equilibrium above (" + reason.rstrip(".") + "); "
                      + _no_trim_diagnosis(scan, scan.point(a).plant, g, tf))
         out.append(cs)
@@ -592,11 +588,11 @@ def _lock_up(scan: _Scan, pts: list[_Point], tol: float, g: dict | None = None,
     if seg[-1].speed_kmh < hi_ok:
         seg.append(scan.point(hi_ok))
     for kind, fun, arg, note in (
-            ("force-zero", lambda tr: tr["i"].min() > 0, lambda tr: np.argmin(tr["i"]),
+            ("force-zero", lambda tr: tr.i.min() > 0, lambda tr: np.argmin(tr.i),
              "the smallest trimmed magnet force falls to zero (its current reaches zero): the "
              "magnet's steady aerodynamic share equals the weight it carries; beyond, the trim "
              "needs a reversed current"),
-            ("steady-contact", lambda tr: tr["h"].min() > contact, lambda tr: np.argmin(tr["h"]),
+            ("steady-contact", lambda tr: tr.h.min() > contact, lambda tr: np.argmin(tr.h),
              f"the smallest trimmed gap reaches magnet.contact_gap_m = {contact * 1e3:g} mm: the "
              "magnet is drawn to the rail under the steady load (the gap feedback has no "
              "integral action, so the gap closes as the magnet is unloaded)")):
@@ -743,17 +739,17 @@ def _verification_params(params: prm.Parameters, at: str, speed_kmh: float, T: f
 
 
 def _run(model: Model, v: float, aero: bool) -> dict:
-    from .integrate import simulate
+    from ..solvers.simulate import simulate
 
     try:
         run = simulate(model, float(v), aero=aero)
     except EquilibriumError as exc:
         return dict(speed_kmh=float(v), status="no_trim", message=_ascii(exc), run=None)
     s = run.summary
-    return dict(speed_kmh=float(v), status=s["status"], message=_ascii(s["message"]),
-                gap_min_m=s["gap_min"], gap_max_m=s["gap_max"],
+    return dict(speed_kmh=float(v), status=s.status, message=_ascii(s.message),
+                gap_min_m=s.gap_min, gap_max_m=s.gap_max,
                 current_min_A=float(run.dataset.current.min()),
-                duration_s=float(run.dataset.time[-1]), steps=s["steps"], run=run)
+                duration_s=float(run.dataset.time[-1]), steps=s.steps, run=run)
 
 
 def verify_critical_speed(params: prm.Parameters, cs: CriticalSpeed, gains: dict | None = None,
@@ -1281,7 +1277,7 @@ def report_markdown(st: StabilityStudy, figures: list[str]) -> str:
         L.append(f"Range searched: {mp.attrs['speed_min_kmh']:g}-{mp.attrs['speed_max_kmh']:g} km/h; "
                  "'-': no critical speed in it. The gain factor multiplies the whole controller "
                  "(the unit of the gain margins).\n")
-    from .zn_report import markdown_tail
+    from ..render import closing_sections as markdown_tail
     L += markdown_tail(assumptions(st), figures)
     return "\n".join(L)
 
@@ -1317,7 +1313,7 @@ def assumptions(st: StabilityStudy) -> list[str]:
 def write_study(st: StabilityStudy, out: Path) -> list[str]:
     """``margins.nc``, ``critical_speeds.json``, figures and ``stability_report.md`` into
     ``out``, written to a temporary folder first and then moved (nothing half-written)."""
-    from .cli import write_json, write_netcdf
+    from ..files import write_json, write_netcdf
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -1392,8 +1388,8 @@ def margin_study(params: prm.Parameters, out: Path, quick: bool = False,
        force-zero lock-up (g_h = 4.5e4 A/m per m, scale 10);
     5. the margins at a girder's midspan at the selected speeds.
     """
-    from .aero import load_table
-    from .cli import write_json, write_netcdf
+    from ..physics.aero import load_table
+    from ..files import write_json, write_netcdf
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -1490,70 +1486,3 @@ def _study_markdown(s: dict) -> str:
                      f"confirmed: {x['confirmed']}")
     L.append(f"\nWall time {s['wall_time_s']:.0f} s.\n")
     return "\n".join(L)
-
-
-# ---- command line -----------------------------------------------------------------------------
-
-def cmd_margins(args) -> int:
-    from .cli import _load_params, _output_folder
-    from .grid import parse_speeds
-
-    params = _load_params(args)
-    speeds = parse_speeds(args.speeds, "--speeds", allow_zero=True)
-    if args.aero_scale is not None:
-        params = params.replace(**{"aero.scale": args.aero_scale})
-    gains = None
-    if args.gains:
-        gc = prm.load(args.gains).controller
-        gains = dict(kp=gc.kp, ki=gc.ki, kd=gc.kd)
-    out = _output_folder(args.out)
-    st = run_study(params, speeds, gains, aero=not args.no_aero, at=args.at,
-                   verify=not args.no_verify, progress=False if args.no_progress else None)
-    files = write_study(st, out)
-    g = st.gains
-    print(f"margins over {speeds[0]:g}-{speeds[-1]:g} km/h ({len(speeds)} speeds, {st.at}, aero "
-          f"{'on' if st.aero else 'off'}, aero.scale {params.aero.scale:g}); Kp = {g['kp']:.5g}, "
-          f"Ki = {g['ki']:.5g}, Kd = {g['kd']:.5g}")
-    ds = st.margins
-    okm = ds.status.values == "ok"
-    stable = okm & (ds.n_unstable.values == 0)
-    if stable.any():
-        d = ds.isel(speed_kmh=np.nonzero(stable)[0])
-        print(f"  where stable: gain margins {float(d.gm_lower.min()):.3g}-{float(d.gm_lower.max()):.3g} "
-              f"(lower), {float(d.gm_upper.min()):.3g}-{float(d.gm_upper.max()):.3g} (upper); phase "
-              f"margin {float(d.pm_deg.min()):.3g}-{float(d.pm_deg.max()):.3g} deg; delay margin "
-              f"{float(d.delay_margin_s.min()) * 1e3:.3g}-{float(d.delay_margin_s.max()) * 1e3:.3g} ms")
-    if (okm & ~stable).any():
-        print(f"  closed loop unstable at {int((okm & ~stable).sum())} speed(s)")
-    if (~okm).any():
-        print(f"  no trimmed equilibrium at {int((~okm).sum())} speed(s) (status/reason in margins.nc)")
-    if not st.critical:
-        print("  no critical speed in the range")
-    for c in st.critical:
-        ver = "" if not c.verification else {
-            True: " (confirmed by the nonlinear runs)", False: " (NOT confirmed by the runs)",
-            None: " (runs inconclusive, see the report)"}[c.verification["confirmed"]]
-        print(f"  {c.speed_kmh:.2f} km/h: {c.kind}, {c.failure_mode}, {c.mode}{ver}")
-    print(f"  wrote {', '.join(str(out / f) for f in files)}")
-    return 0
-
-
-def register(subparsers) -> None:
-    """Add ``margins`` to the ``maglev-ctrl`` subcommands (``subparsers`` from
-    ``add_subparsers``)."""
-    mp = subparsers.add_parser("margins", help="stability margins and critical speeds vs speed")
-    mp.add_argument("--speeds", required=True,
-                    help="speed grid START:STOP:STEP (or one speed), km/h, 0-2000")
-    mp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
-    mp.add_argument("--gains", help="parameter TOML whose controller Kp, Ki, Kd are used "
-                                    "(e.g. from 'maglev-ctrl tune --write-params')")
-    mp.add_argument("--aero-scale", type=float, default=None,
-                    help="factor on both aerodynamic coefficient tables (aero.scale)")
-    mp.add_argument("--at", choices=("approach", "midspan"), default="approach",
-                    help="operating point of the linearisation (default approach)")
-    mp.add_argument("--no-aero", action="store_true", help="aerodynamic loads off")
-    mp.add_argument("--no-verify", action="store_true",
-                    help="skip the nonlinear runs at the critical speeds")
-    mp.add_argument("--no-progress", action="store_true", help="no progress bars")
-    mp.add_argument("--out", default="out/margins", help="output folder")
-    mp.set_defaults(func=cmd_margins)

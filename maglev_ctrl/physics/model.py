@@ -35,20 +35,17 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
-import control
 import numpy as np
 import scipy.linalg
 
+from ..errors import ParameterError
 from . import aero as aero_mod
 from . import irregularity as irr
-from .errors import EquilibriumError, ParameterError
+from .inputs import SIZE as N_INPUTS
+from .inputs import RunInputs
 from .parameters import Parameters
 
-__all__ = ["Layout", "Model", "CONTROL_INPUTS", "mode_shape_function", "kmh"]
-
-#: order of the entries of the run-time parameter vector ``p`` of every model function
-CONTROL_INPUTS = ("speed_m_s", "dt_s", "kp", "ki", "gap_gain", "gap_rate_gain", "aero_on", "tol",
-                  "kd")
+__all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "kmh", "N_INPUTS"]
 
 VEHICLE_DOFS = ("u_b", "theta_b", "u_v", "theta_v")
 
@@ -119,8 +116,12 @@ class Model:
     """CasADi functions of the plant for one parameter set.
 
     Structural parameters (masses, stiffnesses, geometry, tables, delay) are constants of the
-    functions; the run-time vector ``p`` (:data:`CONTROL_INPUTS`: speed, step, gains, aero
-    switch, tolerance) is an input, so one build serves every speed and every gain.
+    functions; the run-time inputs ``p`` (:class:`~maglev_ctrl.physics.inputs.RunInputs`:
+    speed, step, gains, aero switch, tolerance) are an input, so one build serves every speed
+    and every gain.
+
+    Functions that other modules build on the model (the linearisation, the trim solver, the
+    Newmark step) are kept on it with :meth:`cached`: built on first use, once per model.
     """
 
     def __init__(self, params: Parameters):
@@ -154,6 +155,8 @@ class Model:
         self.omega_modes = np.sqrt(self.modal_stiffness / self.modal_mass)  # rad/s
         # Pade realisation of the loop delay (a control.StateSpace, one per magnet)
         if self.layout.pade_order:
+            import control
+
             num, den = control.pade(c.loop_delay_s, c.pade_order)
             ss = control.tf2ss(control.tf(num, den))
             # balance the companion form (its entries span tau^-n): same transfer function,
@@ -164,6 +167,15 @@ class Model:
         else:
             self.delay_ss = None
         self.mode_shapes = mode_shape_function(L, g.modes_per_span)
+        self._functions: dict = {}
+
+    def cached(self, key, build):
+        """``build()`` on first use for ``key``, then the same object (CasADi Functions and
+        the integrators built on this model)."""
+        fun = self._functions.get(key)
+        if fun is None:
+            fun = self._functions[key] = build()
+        return fun
 
     # ---------------------------------------------------------------------------------------
     @property
@@ -193,23 +205,26 @@ class Model:
         n = self.layout.n_window if n_spans is None else n_spans
         return np.concatenate([self.mass_vehicle, np.full(n * self.layout.n_modes, self.modal_mass)])
 
-    def p_vector(self, speed_kmh: float, aero_on: bool | None = None, dt: float | None = None,
-                 gains: dict | None = None) -> np.ndarray:
-        """The run-time vector ``p`` (see :data:`CONTROL_INPUTS`) from the parameters."""
+    def run_inputs(self, speed_kmh: float, aero_on: bool | None = None, dt: float | None = None,
+                   gains: dict | None = None) -> RunInputs:
+        """The run-time inputs from the parameters, with ``speed_kmh`` (km/h), the aero switch,
+        the step (s) and ``gains`` (any of kp, ki, kd, gap_gain, gap_rate_gain) overriding."""
         c, s = self.params.controller, self.params.simulation
         allowed = ("kp", "ki", "kd", "gap_gain", "gap_rate_gain")
         unknown = sorted(set(gains or {}) - set(allowed))
         if unknown:
-            raise ParameterError(f"unknown gain {unknown[0]!r}: allowed " + ", ".join(allowed))
+            raise ParameterError(f"unknown gain {unknown[0]!r}: allowed " + ", ".join(allowed),
+                                 argument="gains")
         gains = dict(dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain,
                           kd=c.kd), **(gains or {}))
         if gains["kd"] and not self.layout.derivative:
             raise ParameterError("a derivative gain needs a model built with controller.kd > 0 "
-                                 "(it adds the derivative-filter states)")
+                                 "(it adds the derivative-filter states)", argument="gains")
         on = self.params.aero.enabled if aero_on is None else aero_on
-        return np.array([kmh(speed_kmh), s.dt_s if dt is None else dt, gains["kp"], gains["ki"],
-                         gains["gap_gain"], gains["gap_rate_gain"], 1.0 if on else 0.0,
-                         s.unbalanced_tol, gains["kd"]])
+        return RunInputs(speed_m_s=kmh(speed_kmh), dt_s=s.dt_s if dt is None else dt,
+                         kp=gains["kp"], ki=gains["ki"], gap_gain=gains["gap_gain"],
+                         gap_rate_gain=gains["gap_rate_gain"], aero_on=1.0 if on else 0.0,
+                         tol=s.unbalanced_tol, kd=gains["kd"])
 
     # ---------------------------------------------------------------------------------------
     @cached_property
@@ -240,8 +255,10 @@ class Model:
         w, wdot = ca.SX.sym("w", K), ca.SX.sym("wdot", K)
         r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
         u = ca.SX.sym("u", K)
-        p = ca.SX.sym("p", len(CONTROL_INPUTS))
-        speed, kp, ki, gh, gd, aero_on, kd = p[0], p[2], p[3], p[4], p[5], p[6], p[8]
+        p = ca.SX.sym("p", N_INPUTS)
+        ri = RunInputs.of(p)
+        speed, kp, ki, gh, gd, aero_on, kd = (ri.speed_m_s, ri.kp, ri.ki, ri.gap_gain,
+                                               ri.gap_rate_gain, ri.aero_on, ri.kd)
         u_b, th_b, u_v, th_v = qv[0], qv[1], qv[2], qv[3]
         du_b, dth_b, du_v, dth_v = vv[0], vv[1], vv[2], vv[3]
         d = ca.DM(self.offsets)
@@ -341,11 +358,11 @@ class Model:
         qg, vg = ca.SX.sym("qg", ng), ca.SX.sym("vg", ng)
         G = ca.SX.sym("G", K)
         Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
-        p = ca.SX.sym("p", len(CONTROL_INPUTS))
+        p = ca.SX.sym("p", N_INPUTS)
         kn = ca.DM(np.tile(self.modal_stiffness, n_spans))
         Fg = Phi.T @ G - self.modal_damping * vg - kn * qg
         w = Phi @ qg
-        wdot = Phi @ vg + p[0] * (dPhi @ qg)
+        wdot = Phi @ vg + RunInputs.of(p).speed_m_s * (dPhi @ qg)
         return ca.Function("girder", [qg, vg, G, Phi, dPhi, p], [Fg, w, wdot],
                            ["qg", "vg", "G", "Phi", "dPhi", "p"], ["Fg", "w", "wdot"])
 
@@ -363,7 +380,7 @@ class Model:
         Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
         r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
         u = ca.SX.sym("u", K)
-        p = ca.SX.sym("p", len(CONTROL_INPUTS))
+        p = ca.SX.sym("p", N_INPUTS)
         _, w, wdot = girder(q[4:], v[4:], ca.SX.zeros(K), Phi, dPhi, p)
         Fv, ydot, G, h, V, i, e = self.core(q[:4], v[:4], y, w, wdot, r, rdot, u, p)
         Fg, _, _ = girder(q[4:], v[4:], G, Phi, dPhi, p)
@@ -385,7 +402,7 @@ class Model:
         mech = np.concatenate([[1 / self.G0, 1 / (self.G0 * half), 1 / self.G0,
                                 1 / (self.G0 * half)], np.full(lay.n_girder, 1 / self.G0)])
         K = lay.n_magnets
-        ki = p[3]
+        ki = RunInputs.of(p).ki
         R0h0 = self.V0 / self.gamma0
         first = ca.vertcat(ca.DM.ones(K) / self.gamma0, ca.DM.ones(K) * (ki + R0h0) / self.V0,
                            ca.DM.ones(lay.n_deriv) / self.gamma0, ca.DM.ones(lay.n_delay) / self.V0)
@@ -404,100 +421,12 @@ class Model:
             y[2 * K + lay.n_deriv:] = np.tile(xd, K)
         return dict(q=np.zeros(lay.n_second), y=y, u=np.zeros(K))
 
-    def _trim_residual(self, integral: bool, fix_frame: bool) -> ca.Function:
-        """Residual of the closed-loop equilibrium, written with the loop open at ``u``.
+    def trim(self, p: RunInputs, Phi: np.ndarray | None = None, integral: bool | None = None):
+        """The trimmed equilibrium (:func:`~maglev_ctrl.physics.trim.trim`)."""
+        from .trim import trim
 
-        Unknowns ``x = [q, gamma, x_filter, x_delay, u]`` (without ``u_b, theta_b`` when
-        ``fix_frame``); the controller's steady command is ``V0 + u``: with integral action
-        ``e = 0`` (then ``z = u / Ki``), without it ``u = Kp e``.
-        """
-        lay = self.layout
-        K, n2, nd = lay.n_magnets, lay.n_second, lay.n_deriv
-        nq = n2 - 2 if fix_frame else n2
-        x = ca.SX.sym("x", nq + K + nd + lay.n_delay + K)
-        p = ca.SX.sym("p", len(CONTROL_INPUTS))
-        Phi = ca.SX.sym("Phi", K, lay.n_girder)
-        q = ca.vertcat(ca.SX.zeros(2), x[:nq]) if fix_frame else x[:nq]
-        gamma = x[nq:nq + K]
-        rest = x[nq + K:nq + K + nd + lay.n_delay]
-        u = x[nq + K + nd + lay.n_delay:]
-        y = ca.vertcat(gamma, ca.SX.zeros(K), rest)
-        p_open = ca.vertcat(p[:2], 0, 0, p[4:8], 0)          # Kp = Ki = Kd = 0: V_cmd = V0 + u
-        zK = ca.SX.zeros(K)
-        F, ydot, *_, e = self.plant(q, ca.SX.zeros(n2), y, Phi, ca.SX.zeros(K, lay.n_girder),
-                                    zK, zK, u, p_open)
-        mech, first = self.residual_scales(p)
-        Fs = F * mech
-        ctrl = e / self.gamma0 if integral else (u - p[2] * e) / self.V0
-        res = ca.vertcat(Fs[2:] if fix_frame else Fs, ydot[:K] / self.gamma0,
-                         ydot[2 * K:] * first[2 * K:] * 1e-3, ctrl)
-        return ca.Function("trim_residual", [x, p, Phi], [res, F])
+        return trim(self, p, Phi, integral)
 
-    def _trim_solver(self, integral: bool, fix_frame: bool) -> ca.Function:
-        key = ("_trim", integral, fix_frame)
-        if key not in self.__dict__:
-            rf = self._trim_residual(integral, fix_frame)
-            ins = rf.mx_in()
-            g = ca.Function("trim_g", ins, [rf(*ins)[0]])
-            self.__dict__[key] = (ca.rootfinder("trim", "newton", g,
-                                                {"abstol": 1e-13, "max_iter": 60,
-                                                 "error_on_fail": False}), rf)
-        return self.__dict__[key]
-
-    def trim(self, p: np.ndarray, Phi: np.ndarray | None = None, integral: bool | None = None) -> dict:
-        """Static (trimmed) equilibrium of the closed loop at ``p``'s speed and gains.
-
-        The vehicle is at rest over a guideway whose mode shapes at the magnets are ``Phi``
-        (K x window modes; default zeros: the rigid approach), with the steady aerodynamic
-        lift and moment of ``p``'s speed (item 4: trimmed start). ``integral`` (default
-        ``Ki > 0``): the PI's integrator holds the flux error at zero.
-
-        Returns ``q`` (vehicle and girder static deflection), ``y`` (with ``z = u / Ki``),
-        ``u`` (steady voltage above V0 the controller supplies), and ``G, h, V, i, e``.
-        Raises EquilibriumError when none exists: with the paper's flux-only law (g_h = 0)
-        and integral action every flux is held at gamma0, so the magnets cannot carry a
-        steady aerodynamic load and the levitation height is indeterminate (physics-notes
-        s.3); the frame is then placed at u_b = theta_b = 0 by convention.
-        """
-        p = np.asarray(p, dtype=float)
-        lay = self.layout
-        K, n2, nd = lay.n_magnets, lay.n_second, lay.n_deriv
-        Phi = np.zeros((K, lay.n_girder)) if Phi is None else np.asarray(Phi, float)
-        integral = bool(p[3] > 0) if integral is None else integral
-        fix_frame = integral and p[4] == 0.0
-        solver, rf = self._trim_solver(integral, fix_frame)
-        guess = self.initial_guess()
-        y0 = guess["y"]
-        nq = n2 - 2 if fix_frame else n2
-        x0 = np.concatenate([guess["q"][n2 - nq:], y0[:K], y0[2 * K:], guess["u"]])
-        x = np.asarray(solver(x0, p, Phi)).ravel()
-        res, F = (np.asarray(a).ravel() for a in rf(x, p, Phi))
-        q = np.concatenate([np.zeros(2), x[:nq]]) if fix_frame else x[:nq]
-        gamma = x[nq:nq + K]
-        rest = x[nq + K:nq + K + nd + lay.n_delay]
-        u = x[nq + K + nd + lay.n_delay:]
-        ki = p[3]
-        z = u / ki if (integral and ki > 0) else np.zeros(K)
-        y = np.concatenate([gamma, z, rest])
-        if fix_frame and max(abs(F[0]), abs(F[1]) / self.params.vehicle.length_m) > 1e-9 * self.weight_N:
-            raise EquilibriumError(
-                "no static equilibrium: with controller.gap_gain = 0 (the paper's flux-only "
-                "law) every flux is held at gamma0, so the magnets cannot carry the steady "
-                f"aerodynamic load ({F[0]:.4g} N, {F[1]:.4g} N m unbalanced); run with aero off "
-                "or gap feedback")
-        zK = np.zeros(K)
-        F, ydot, G, h, V, i, e = (np.asarray(a).ravel() for a in self.plant(
-            q, np.zeros(n2), y, Phi, np.zeros_like(Phi), zK, zK, zK, p))
-        bad = (np.max(np.abs(F)) > 1e-8 * self.weight_N
-               or np.max(np.abs(ydot[:K])) > 1e-9 * self.gamma0 or np.any(h <= 0)
-               or (integral and np.max(np.abs(e)) > 1e-9 * self.gamma0))
-        if bad or not np.all(np.isfinite(x)):
-            raise EquilibriumError(
-                f"no static equilibrium found at {p[0] * 3.6:g} km/h (unbalanced force "
-                f"{np.max(np.abs(F)):.3g} N, smallest gap {np.min(h):.4g} m): the steady "
-                "aerodynamic load may exceed what the magnets can carry")
-        return dict(q=q, qv=q[:4], y=y, u=u, G=G, h=h, V=V, i=i, e=e)
-
-    def equilibrium(self, p: np.ndarray) -> dict:
+    def equilibrium(self, p: RunInputs):
         """The trimmed start of a run: :meth:`trim` on the rigid approach."""
         return self.trim(p)

@@ -1,0 +1,171 @@
+"""``maglev-ctrl study paper``, ``maglev-ctrl sweep`` and ``maglev-ctrl margins``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ParameterError
+from .common import Parser, load_params, output_folder, plural
+
+__all__ = ["register_study", "register_sweep", "register_margins"]
+
+
+def cmd_study_paper(args) -> int:
+    from .. import paper_study
+
+    params = load_params(args)
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers = {args.workers} is out of range: allowed >= 1")
+    if args.dt is not None:
+        params = params.replace(**{"simulation.dt_s": args.dt})
+    out = output_folder(args.out)
+    res = paper_study(params, out, quick=args.quick, workers=args.workers,
+                      scheduler=args.scheduler, progress=not args.no_progress)
+    print(f"paper study ({'quick' if args.quick else 'full grid'}) in {res.timings['total_s']:.1f} s:")
+    for v in res.verdicts:
+        print(f"  claim {v['claim']}: {'holds' if v['holds'] else 'does not hold'} -- {v['text']}")
+    if res.failed:
+        print(f"  {len(res.failed)} runs failed (listed in report.md)")
+    print(f"  wrote {out / 'report.md'}, {out / 'sweep.nc'}, figures and {out / 'zn_report.md'}")
+    return 0
+
+
+def register_study(sub) -> None:
+    st = sub.add_parser("study", help="studies of the paper")
+    ssub = st.add_subparsers(dest="study", required=True, parser_class=Parser)
+    sp = ssub.add_parser("paper", help="the paper's numerical example: tune, sweep 100-700 "
+                                       "km/h aero on/off, Figs. 5-7, verdicts on its claims")
+    sp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
+    sp.add_argument("--out", default="out/paper", help="output folder")
+    sp.add_argument("--quick", action="store_true", help="coarse grid (100 km/h steps)")
+    sp.add_argument("--dt", type=float, default=None, help="time step, s (default 1e-3)")
+    sp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    sp.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    sp.set_defaults(func=cmd_study_paper)
+
+
+def register_sweep(subparsers) -> None:
+    """Add ``sweep`` to the ``maglev-ctrl`` subcommands."""
+    sp = subparsers.add_parser(
+        "sweep", help="resumable sweep over speed x aero x irregularity seed",
+        description="Every (speed, aero, seed) run, saved one by one in DIR/runs; rerun with the "
+                    "same --out to finish a sweep that stopped. Writes DIR/sweep.nc and "
+                    "DIR/summary.json.")
+    sp.add_argument("--speeds", required=True, help="START:STOP:STEP or one speed, km/h")
+    sp.add_argument("--aero", choices=("on", "off", "both"), default="both",
+                    help="aerodynamic loads (default both)")
+    sp.add_argument("--seeds", type=int, default=None,
+                    help="irregularity seeds 1..N (default: the parameters' own seed)")
+    sp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
+    sp.add_argument("--workers", type=int, default=None,
+                    help="local worker processes (default: the number of CPUs)")
+    sp.add_argument("--scheduler", default=None,
+                    help="run on a Dask cluster: the scheduler's address, tcp://HOST:PORT")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sp.add_argument("--out", required=True, help="output folder (resumed if it holds runs)")
+    sp.set_defaults(func=cmd_sweep)
+
+
+def cmd_sweep(args) -> int:
+    import json
+
+    from .. import run_sweep
+    from .grid import parse_speeds
+
+    speeds = parse_speeds(args.speeds, "--speeds")
+    if args.seeds is not None and args.seeds < 1:
+        raise ParameterError(f"--seeds = {args.seeds}: must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers = {args.workers}: must be >= 1")
+    if args.scheduler is not None and not str(args.scheduler).strip():
+        raise ParameterError("--scheduler: give the scheduler's address, tcp://HOST:PORT")
+    params = load_params(args)
+    aero = ("on", "off") if args.aero == "both" else (args.aero,)
+    ds = run_sweep(params, speeds, aero=aero, seeds=args.seeds, out=args.out,
+                   workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    s = json.loads((Path(args.out) / "summary.json").read_text())
+    ex = s["executor"]
+    where = (f"Dask cluster {ex['scheduler']}" if ex["kind"] == "dask" else
+             plural(ex["workers"], "worker")
+             + (f" ({ex['start_method']})" if ex["start_method"] else ""))
+    n = plural
+    print(f"sweep: {n(s['n_runs'], 'run')} ({n(ds.sizes['speed_kmh'], 'speed')} x "
+          f"{ds.sizes['aero']} aero x {n(ds.sizes['seed'], 'seed')}), {s['n_computed']} computed, "
+          f"{s['n_reused']} reused, in {s['wall_time_s']:.1f} s on {where}: "
+          f"{s['runs_per_second']:.3g} runs/s")
+    if s["failed"]:
+        print(f"  {s['n_failed']} failed:")
+        for f in s["failed"]:
+            print(f"    {f['speed_kmh']:g} km/h, aero {f['aero']}, seed {f['seed']}: {f['reason']}")
+    out = Path(args.out)
+    print(f"  wrote {out / 'sweep.nc'} and {out / 'summary.json'} (runs in {out / 'runs'})")
+    return 0
+
+
+def cmd_margins(args) -> int:
+    import numpy as np
+
+    from .. import stability_study, write_stability_study
+    from ..physics import parameters as prm
+    from .grid import parse_speeds
+
+    params = load_params(args)
+    speeds = parse_speeds(args.speeds, "--speeds", allow_zero=True)
+    if args.aero_scale is not None:
+        params = params.replace(**{"aero.scale": args.aero_scale})
+    gains = None
+    if args.gains:
+        gc = prm.load(args.gains).controller
+        gains = dict(kp=gc.kp, ki=gc.ki, kd=gc.kd)
+    out = output_folder(args.out)
+    st = stability_study(params, speeds, gains, aero=not args.no_aero, at=args.at,
+                   verify=not args.no_verify, progress=False if args.no_progress else None)
+    files = write_stability_study(st, out)
+    g = st.gains
+    print(f"margins over {speeds[0]:g}-{speeds[-1]:g} km/h ({len(speeds)} speeds, {st.at}, aero "
+          f"{'on' if st.aero else 'off'}, aero.scale {params.aero.scale:g}); Kp = {g['kp']:.5g}, "
+          f"Ki = {g['ki']:.5g}, Kd = {g['kd']:.5g}")
+    ds = st.margins
+    okm = ds.status.values == "ok"
+    stable = okm & (ds.n_unstable.values == 0)
+    if stable.any():
+        d = ds.isel(speed_kmh=np.nonzero(stable)[0])
+        print(f"  where stable: gain margins {float(d.gm_lower.min()):.3g}-{float(d.gm_lower.max()):.3g} "
+              f"(lower), {float(d.gm_upper.min()):.3g}-{float(d.gm_upper.max()):.3g} (upper); phase "
+              f"margin {float(d.pm_deg.min()):.3g}-{float(d.pm_deg.max()):.3g} deg; delay margin "
+              f"{float(d.delay_margin_s.min()) * 1e3:.3g}-{float(d.delay_margin_s.max()) * 1e3:.3g} ms")
+    if (okm & ~stable).any():
+        print(f"  closed loop unstable at {int((okm & ~stable).sum())} speed(s)")
+    if (~okm).any():
+        print(f"  no trimmed equilibrium at {int((~okm).sum())} speed(s) (status/reason in margins.nc)")
+    if not st.critical:
+        print("  no critical speed in the range")
+    for c in st.critical:
+        ver = "" if not c.verification else {
+            True: " (confirmed by the nonlinear runs)", False: " (NOT confirmed by the runs)",
+            None: " (runs inconclusive, see the report)"}[c.verification["confirmed"]]
+        print(f"  {c.speed_kmh:.2f} km/h: {c.kind}, {c.failure_mode}, {c.mode}{ver}")
+    print(f"  wrote {', '.join(str(out / f) for f in files)}")
+    return 0
+
+
+def register_margins(subparsers) -> None:
+    """Add ``margins`` to the ``maglev-ctrl`` subcommands (``subparsers`` from
+    ``add_subparsers``)."""
+    mp = subparsers.add_parser("margins", help="stability margins and critical speeds vs speed")
+    mp.add_argument("--speeds", required=True,
+                    help="speed grid START:STOP:STEP (or one speed), km/h, 0-2000")
+    mp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
+    mp.add_argument("--gains", help="parameter TOML whose controller Kp, Ki, Kd are used "
+                                    "(e.g. from 'maglev-ctrl tune --write-params')")
+    mp.add_argument("--aero-scale", type=float, default=None,
+                    help="factor on both aerodynamic coefficient tables (aero.scale)")
+    mp.add_argument("--at", choices=("approach", "midspan"), default="approach",
+                    help="operating point of the linearisation (default approach)")
+    mp.add_argument("--no-aero", action="store_true", help="aerodynamic loads off")
+    mp.add_argument("--no-verify", action="store_true",
+                    help="skip the nonlinear runs at the critical speeds")
+    mp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    mp.add_argument("--out", default="out/margins", help="output folder")
+    mp.set_defaults(func=cmd_margins)

@@ -1,0 +1,171 @@
+"""The levitation loop and its controller, in one place.
+
+The plant of :mod:`~maglev_ctrl.design.linearise` is open at the voltage command ``u`` and
+outputs the flux error ``e``; the controller closes it with *positive* sign, eq 7:
+``u = C(s) e``, ``C(s) = Kp + Ki/s + Kd s / (1 + Tf s)`` per magnet (decentralised). The
+return ratio in the usual negative-feedback convention is ``L(s) = -C(s) P(s)``.
+
+* :class:`Loop`: which magnets carry the swept / designed gain and what the others hold;
+* :func:`pid_matrices`, :func:`pi_controller`: the controller's state-space matrices, exactly
+  the controller states of the nonlinear model (integral z, derivative filter);
+* :func:`close_loop`, :func:`closed_loop_eigenvalues`: the closed loop's state matrix and
+  eigenvalues; :func:`loop_frequency_response`: ``G(jw) = C(jw) P(jw)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+import scipy.linalg
+
+from ..errors import MaglevError
+from .linearise import LinearPlant
+
+__all__ = ["Loop", "SWEPT_GAINS", "pid_matrices", "pi_controller", "close_loop",
+           "closed_loop_eigenvalues", "loop_frequency_response"]
+
+#: the controller gains a sweep can run over (the others held at ``Loop.base``)
+SWEPT_GAINS = ("kp", "ki", "kd")
+
+
+@dataclass(frozen=True)
+class Loop:
+    """Which loop is tuned: the gain ``k`` is swept on ``channels`` (default all magnets,
+    a common gain); the other magnets stay closed with ``others`` = (Kp, Ki, Kd)."""
+
+    channels: tuple[int, ...] | None = None
+    others: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    name: str = "flux-error PI of eq 7, gap-feedback reference closed, all magnets (common gain)"
+    swept: str = "kp"                                   # the gain of the ultimate-gain sweep
+    base: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (Kp, Ki, Kd) held while sweeping
+
+    def swept_gains(self, k: float) -> tuple[float, float, float]:
+        """(Kp, Ki, Kd) on the swept channels when the swept gain is ``k``."""
+        if self.swept not in SWEPT_GAINS:
+            raise MaglevError(f"swept gain = {self.swept!r}: choose one of {', '.join(SWEPT_GAINS)}")
+        g = list(self.base)
+        g[SWEPT_GAINS.index(self.swept)] = k
+        return tuple(g)
+
+    def channel_gains(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0) -> list[tuple]:
+        """(Kp, Ki, Kd) of each magnet: the swept gains on ``channels``, ``others`` elsewhere."""
+        chans = range(K) if self.channels is None else self.channels
+        return [(kp, ki, kd) if k in chans else tuple(self.others) for k in range(K)]
+
+    def controller(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3):
+        """The block-diagonal controller as a :class:`control.StateSpace`."""
+        return control.ss(*self.controller_matrices(K, kp, ki, kd, tf))
+
+    def controller_matrices(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
+                            tf: float = 1e-3) -> tuple:
+        """(A, B, C, D) of the controller: per magnet an integrator when Ki != 0 and a
+        derivative filter when Kd != 0 (:func:`~maglev_ctrl.linearise.pid_matrices`)."""
+        mats = [pid_matrices(*g, tf=tf) for g in self.channel_gains(K, kp, ki, kd)]
+        return (scipy.linalg.block_diag(*[m[0] for m in mats]) if any(m[0].size for m in mats)
+                else np.zeros((0, 0)),
+                _block_cols([m[1] for m in mats], K, rows=True),
+                _block_cols([m[2] for m in mats], K, rows=False),
+                np.diag([float(m[3][0, 0]) for m in mats]))
+
+    def frequency_response(self, K: int, omega: np.ndarray, kp: float, ki: float = 0.0,
+                           kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
+        """C(j w) (diagonal), shape (len(w), K, K): Kp + Ki/s + Kd s/(1 + Tf s) per magnet."""
+        s = 1j * np.asarray(omega)[:, None]
+        g = np.array(self.channel_gains(K, kp, ki, kd))
+        c = g[None, :, 0] + g[None, :, 1] / s + g[None, :, 2] * s / (1 + tf * s)
+        out = np.zeros((len(omega), K, K), complex)
+        idx = np.arange(K)
+        out[:, idx, idx] = c
+        return out
+
+
+def _block_cols(blocks, K, rows):
+    """Stack per-magnet B (n_i x 1) or C (1 x n_i) blocks block-diagonally."""
+    n = sum(b.shape[0] if rows else b.shape[1] for b in blocks)
+    M = np.zeros((n, K)) if rows else np.zeros((K, n))
+    i = 0
+    for k, b in enumerate(blocks):
+        m = b.shape[0] if rows else b.shape[1]
+        if rows:
+            M[i:i + m, k] = b[:, 0] if m else 0
+        else:
+            M[k, i:i + m] = b[0, :] if m else 0
+        i += m
+    return M
+
+
+
+def pid_matrices(kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) -> tuple:
+    """(A, B, C, D) of one magnet's u = (Kp + Ki/s + Kd s/(1 + Tf s)) e.
+
+    States: the integral z (when Ki != 0) and the derivative filter (when Kd != 0), exactly
+    the controller states of the nonlinear model.
+    """
+    a, b, c = [], [], []
+    if ki:
+        a.append(0.0), b.append(1.0), c.append(ki)
+    if kd:
+        a.append(-1.0 / tf), b.append(1.0 / tf), c.append(-kd / tf)
+    d = kp + (kd / tf if kd else 0.0)
+    return (np.diag(a).reshape(len(a), len(a)), np.array(b, float).reshape(-1, 1),
+            np.array(c, float).reshape(1, -1), np.array([[d]]))
+
+
+def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
+                  tf: float = 1e-3) -> control.StateSpace:
+    """The same PI(D) on every one of K magnets (:func:`pid_matrices`), as a StateSpace."""
+    A, B, C, D = pid_matrices(kp, ki, kd, tf)
+    I = np.eye(K)
+    if A.size == 0:
+        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), D[0, 0] * I)
+    return control.ss(np.kron(I, A), np.kron(I, B), np.kron(I, C), D[0, 0] * I)
+
+
+def close_loop(plant: LinearPlant, controller: control.StateSpace,
+               channels: list[int] | None = None) -> np.ndarray:
+    """State matrix of the loop closed with ``u = controller(e)`` (positive sign, eq 7);
+    ``controller`` is a StateSpace or its ``(A, B, C, D)``.
+
+    ``channels``: magnets whose loop is closed (default all). Returns ``A_cl`` with states
+    ``[plant, controller]``.
+    """
+    K = plant.K
+    A, B, Ce = plant.A, plant.B, plant.Ce
+    if isinstance(controller, tuple):
+        Ac, Bc, Cc, Dc = controller
+    else:
+        Ac, Bc, Cc, Dc = (np.asarray(m) for m in (controller.A, controller.B, controller.C,
+                                                  controller.D))
+    if channels is not None:
+        mask = np.zeros((K, K))
+        for k in channels:
+            mask[k, k] = 1.0
+        B = B @ mask
+    return np.block([[A + B @ Dc @ Ce, B @ Cc], [Bc @ Ce, Ac]])
+
+
+def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float = 0.0,
+                            kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
+    """Eigenvalues (1/s) of the loop closed with the given gains."""
+    return np.linalg.eigvals(close_loop(plant, loop.controller_matrices(plant.K, kp, ki, kd, tf)))
+
+
+
+def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, kp: float,
+                            ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
+    """G(jw) = C(jw) P(jw), shape (len(w), K, K); closed loop: det(I - G) = 0.
+
+    The return ratio in the negative-feedback convention is L = -G (critical point -1).
+    """
+    A, B, Ce = plant.A, plant.B, plant.Ce
+    Cs = loop.frequency_response(plant.K, omega, kp, ki, kd, tf)
+    n = A.shape[0]
+    out = []
+    for w, C in zip(omega, Cs):
+        P = Ce @ np.linalg.solve(1j * w * np.eye(n) - A, B)
+        out.append(C @ P)
+    return np.array(out)
+
+

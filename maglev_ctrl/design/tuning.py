@@ -1,0 +1,273 @@
+"""The tuning workflow: linearise, find the ultimate point, apply the rule, verify.
+
+:func:`tune` runs the whole Ziegler-Nichols workflow on one parameter set and returns a
+:class:`Tuning` (the tuning sheet's content; :mod:`~maglev_ctrl.design.tuning_report` writes
+it). :func:`paper_comparison` reproduces what the paper's own equations give for Table 3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from ..errors import MaglevError
+from ..physics import parameters as prm
+from ..physics.model import Model
+from .crossings import RULES, UltimatePoint, apply_rule, ultimate_point
+from .linearise import LinearPlant, linearize
+from .loop import Loop, close_loop, closed_loop_eigenvalues
+from .margins import Margins, margins
+
+__all__ = ["Tuning", "tune", "paper_comparison", "step_responses", "nonlinear_check",
+           "margins_elsewhere", "assumptions", "NonlinearCheck"]
+
+
+@dataclass
+class Tuning:
+    params: prm.Parameters
+    plant: LinearPlant
+    loop: Loop
+    ultimate: UltimatePoint
+    rule: str
+    gains: dict | None
+    margins: Margins | None
+    closed_loop_eigs: np.ndarray | None
+    nonlinear: NonlinearCheck | None
+    paper: list = field(default_factory=list)
+    responses: dict | None = None
+    other_points: list = field(default_factory=list)
+
+    def tuned_params(self) -> prm.Parameters:
+        """The parameters with the tuned gains (for ``--write-params``)."""
+        if not self.gains:
+            raise MaglevError("no gains to write: " + self.ultimate.reason)
+        return self.params.replace(**{"controller.kp": self.gains["kp"],
+                                      "controller.ki": self.gains["ki"],
+                                      "controller.kd": self.gains["kd"]})
+
+    def to_json(self) -> dict:
+        up = self.ultimate
+        return dict(
+            loop=self.loop.name,
+            swept_gain=(("Kp (Ki = Kd = 0)" if self.loop.swept == "kp" else
+                         f"{self.loop.swept} (others at {self.loop.base})") + " on "
+                        + ("all magnets" if self.loop.channels is None
+                           else f"magnets {[c + 1 for c in self.loop.channels]}")),
+            operating_point=dict(speed_kmh=self.plant.speed_kmh, at=self.plant.at,
+                                 aero=self.plant.aero),
+            crossings=[c.to_json() for c in up.crossings],
+            stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None] for w in up.windows],
+            design_window=None if up.window is None else
+            [up.window[0], up.window[1] if math.isfinite(up.window[1]) else None],
+            applicable=up.applicable, reason=up.reason, K_cr=up.K_cr, T_cr=up.T_cr,
+            omega_cr=up.omega_cr, rule=self.rule,
+            Kp=None if not self.gains else self.gains["kp"],
+            Ki=None if not self.gains else self.gains["ki"],
+            Kd=None if not self.gains else self.gains["kd"],
+            units=dict(K_cr="V m/A", Kp="V m/A", Ki="V m/(A s)", Kd="V m s/A", T_cr="s"),
+            closed_loop_max_real_eig=None if self.closed_loop_eigs is None
+            else float(self.closed_loop_eigs.real.max()),
+            margins=None if self.margins is None else self.margins.to_json(),
+            margins_other_operating_points=self.other_points,
+            nonlinear_check=None if self.nonlinear is None else self.nonlinear.to_json(),
+            paper_comparison=self.paper,
+            assumptions=assumptions(self.params, self.plant),
+        )
+
+
+def assumptions(params: prm.Parameters, plant: LinearPlant) -> list[str]:
+    c = params.controller
+    out = [
+        f"linearised about the trimmed equilibrium at {plant.speed_kmh:g} km/h on the "
+        f"{'rigid approach' if plant.at == 'approach' else 'midspan of a girder (mode shapes frozen there)'}"
+        f", aero {'on' if plant.aero else 'off'}",
+        f"loop delay {c.loop_delay_s * 1e3:g} ms as a Pade approximant of order {c.pade_order}"
+        if c.loop_delay_s > 0 else "no loop delay (the paper's assumption 4)",
+        f"flux reference with gap feedback g_h = {c.gap_gain:g} A/m per m, g_d = "
+        f"{c.gap_rate_gain:g} A s/m per m inside the plant (physics-notes s.3)",
+        "decentralised controller: the same PI(D) on every magnet; the ultimate-gain sweep "
+        "changes Kp on the swept channels with Ki = Kd = 0",
+        "phase and delay margins are common to all channels (characteristic loci of L = -C P)",
+        "the positive loop sign of eq 7 (V = V0 + Kp e + ...) is taken into account: "
+        "L = -C P, critical point -1",
+    ]
+    out.append(f"a derivative term (PID rules only) is filtered, Kd s / (1 + T_f s), T_f = "
+               f"{c.derivative_filter_s:g} s, in the linear loop and the nonlinear model alike")
+    if params.simulation.paper_literal:
+        out.append("paper_literal: eq 8 gap sign, aero on the frame, no girder deflection in the gap")
+    return out
+
+
+def step_responses(plant: LinearPlant, loop: Loop, gains: dict, tf: float, t_end: float = 1.0):
+    """Linear closed-loop responses of the mean gap (m): a 1 % step of the flux reference
+    on every magnet, and a step force of 5 % of the weight on the levitation frame."""
+    ctrl = loop.controller(plant.K, gains["kp"], gains["ki"], gains["kd"], tf)
+    Acl = close_loop(plant, ctrl)
+    n, K = plant.A.shape[0], plant.K
+    nc = Acl.shape[0] - n
+    Bc, Dc = np.asarray(ctrl.B), np.asarray(ctrl.D)
+    gamma0 = plant.trim.y[:K].mean()
+    b_ref = np.concatenate([plant.B @ Dc @ np.ones(K), Bc @ np.ones(K)]) * 0.01 * gamma0
+    M_frame = plant.frame_mass_kg
+    weight = plant.weight_N
+    b_dist = np.zeros(n + nc)
+    n2 = len(plant.trim.q)
+    b_dist[n2] = 0.05 * weight / M_frame
+    Ch = np.concatenate([plant.C[K:].mean(axis=0), np.zeros(nc)])[None, :]
+    t = np.linspace(0, t_end, 2001)
+    out = {}
+    for name, b in (("reference", b_ref), ("disturbance", b_dist)):
+        sys = control.ss(Acl, b[:, None], Ch, np.zeros((1, 1)))
+        r = control.step_response(sys, T=t)
+        out[name] = (np.asarray(r.time), np.asarray(r.outputs).ravel())
+    return out
+
+
+def tune(params: prm.Parameters, *, rule: str = "zn-pi", speed_kmh: float = 0.0,
+         at: str = "approach", loop: Loop | None = None, check_speed_kmh: float | None = 300.0,
+         check_aero: bool = True, window_containing: float | None = None,
+         with_paper: bool = True, progress=None) -> Tuning:
+    """The whole tuning workflow (see module docstring); ``check_speed_kmh=None`` skips the
+    nonlinear run."""
+    if rule not in RULES:
+        raise MaglevError(f"rule = {rule!r} does not exist: choose one of {', '.join(RULES)}",
+                          argument="rule")
+    step = progress or (lambda msg: None)
+    loop = loop or Loop()
+    model = Model(params)
+    step("linearising")
+    plant = linearize(model, speed_kmh, at)
+    step("sweeping the proportional gain")
+    up = ultimate_point(plant, loop, window_containing=window_containing)
+    tf = params.controller.derivative_filter_s
+    gains = mg = eigs = nl = resp = None
+    if up.applicable:
+        gains = apply_rule(rule, up.K_cr, up.T_cr)
+        eigs = closed_loop_eigenvalues(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
+        step("margins")
+        mg = margins(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
+        resp = step_responses(plant, loop, gains, tf)
+        step("margins at other operating points")
+        others = margins_elsewhere(model, loop, gains, tf, plant)
+        if check_speed_kmh is not None:
+            step(f"nonlinear check at {check_speed_kmh:g} km/h")
+            # a PID's derivative filter is a state of the nonlinear model only when kd > 0
+            check_model = (model if not gains["kd"] or model.layout.derivative
+                           else Model(params.replace(**{"controller.kd": gains["kd"]})))
+            nl = nonlinear_check(check_model, gains, check_speed_kmh, check_aero)
+    tuning = Tuning(params, plant, loop, up, rule, gains, mg, eigs, nl, responses=resp,
+                    other_points=others if up.applicable else [])
+    if with_paper:
+        step("the paper's equations side by side")
+        tuning.paper = paper_comparison(params, tuning)
+    return tuning
+
+
+OTHER_POINTS = ((0.0, "approach", False), (0.0, "midspan", False), (300.0, "approach", True),
+                (300.0, "midspan", True), (700.0, "approach", True), (700.0, "midspan", True))
+
+
+def margins_elsewhere(model: Model, loop: Loop, gains: dict, tf: float,
+                      plant: LinearPlant) -> list[dict]:
+    """The tuned loop's margins at the operating points it will meet: standstill, 300 and
+    700 km/h (aero on), on the rigid approach and centred on a girder. Points equal to the
+    tuning point or without a trim are skipped / reported as such."""
+    rows = []
+    for v, at, aero in OTHER_POINTS:
+        if v == plant.speed_kmh and at == plant.at and (aero == plant.aero or v == 0.0):
+            continue                       # the tuning point itself (no aero load at rest)
+        row = dict(speed_kmh=v, at=at, aero=aero)
+        try:
+            pl = linearize(model, v, at, aero=aero)
+        except MaglevError as exc:
+            row["error"] = str(exc)
+            rows.append(row)
+            continue
+        row.update(margins(pl, loop, gains["kp"], gains["ki"], gains["kd"], tf).to_json())
+        rows.append(row)
+    return rows
+
+
+@dataclass
+class NonlinearCheck:
+    """A closed-loop run of the nonlinear model with the tuned gains (the sheet's last check)."""
+
+    speed_kmh: float            #: speed of the run, km/h
+    aero: bool                  #: aerodynamic loads on
+    gap_min: float              #: smallest gap, m
+    gap_max: float              #: largest gap, m
+    a_v_max: float              #: car-body a_v,max (eq 15), m/s^2
+    bounds_m: list              #: [0.5 h0, 1.5 h0], m: the gaps must stay inside
+    passed: bool                #: completed with every gap inside the bounds
+    status: str                 #: the run's status ("ok" or the error class)
+    message: str                #: the run's error message, if any
+    time: np.ndarray = field(repr=False, default=None)   #: time of the gap trace, s
+    gap: np.ndarray = field(repr=False, default=None)    #: gap trace (time x magnet), m
+
+    def to_json(self) -> dict:
+        return dict(speed_kmh=self.speed_kmh, aero=self.aero, gap_min=self.gap_min,
+                    gap_max=self.gap_max, a_v_max=self.a_v_max, bounds_m=self.bounds_m,
+                    passed=self.passed, status=self.status, message=self.message)
+
+
+def nonlinear_check(model: Model, gains: dict, speed_kmh: float, aero: bool) -> NonlinearCheck:
+    """A closed-loop run of the nonlinear model with the tuned gains over the guideway.
+
+    Passes when it completes and every gap stays within [0.5 h0, 1.5 h0].
+    """
+    from ..solvers.simulate import simulate
+
+    run = simulate(model, speed_kmh, aero=aero, gains=gains)
+    h0 = model.params.magnet.nominal_gap_m
+    s = run.summary
+    passed = (run.error is None and 0.5 * h0 <= s.gap_min and s.gap_max <= 1.5 * h0)
+    return NonlinearCheck(speed_kmh=speed_kmh, aero=aero, gap_min=s.gap_min, gap_max=s.gap_max,
+                          a_v_max=s.a_v_max, bounds_m=[0.5 * h0, 1.5 * h0], passed=bool(passed),
+                          status=s.status, message=s.message, time=run.dataset.time.values,
+                          gap=run.dataset.gap.values)
+
+
+def paper_comparison(params: prm.Parameters, design: Tuning | None = None) -> list[dict]:
+    """What the paper's Table 3 gains (Kp 0.043, Ki 0.34) and its K_cr = 0.095, T_cr = 0.15 s
+    look like in (a) the printed equations, (b) the physically consistent model with the
+    paper's flux-only law, (c) this design."""
+    rows = []
+    base = dict(**{"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0,
+                   "controller.kp": 0.043, "controller.ki": 0.34, "controller.kd": 0.0})
+    cases = [
+        ("paper's printed equations (paper_literal, flux PI only, no loop delay)",
+         dict(base, **{"simulation.paper_literal": True, "controller.loop_delay_s": 0.0})),
+        ("physical signs, flux PI only (g_h = g_d = 0), no loop delay",
+         dict(base, **{"controller.loop_delay_s": 0.0})),
+        ("physical signs, flux PI only (g_h = g_d = 0), with the loop delay", dict(base)),
+    ]
+    for name, over in cases:
+        p = params.replace(**over)
+        plant = linearize(Model(p), 0.0, "approach", aero=False)
+        up = ultimate_point(plant)
+        ev = closed_loop_eigenvalues(plant, Loop(), 0.043, 0.34)
+        near0 = ev[np.abs(ev) < 1e-6]
+        rows.append(dict(
+            case=name, crossings=[c.to_json() for c in up.crossings],
+            stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None] for w in up.windows],
+            K_cr=up.K_cr, T_cr=up.T_cr, applicable=up.applicable, reason=up.reason,
+            table3_max_real_eig=float(ev.real.max()),
+            table3_stable=bool(ev.real.max() < -1e-7),
+            neutral_pole_at_zero=bool(len(near0) > 0)))
+    if design is not None and design.gains:
+        rows.append(dict(
+            case="this design (gap feedback + loop delay), " + design.rule,
+            crossings=[c.to_json() for c in design.ultimate.crossings],
+            stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None]
+                            for w in design.ultimate.windows],
+            K_cr=design.ultimate.K_cr, T_cr=design.ultimate.T_cr, applicable=True,
+            table3_max_real_eig=float(closed_loop_eigenvalues(design.plant, design.loop, 0.043,
+                                                              0.34).real.max()),
+            table3_stable=False, reason=design.ultimate.reason))
+        rows[-1]["table3_stable"] = rows[-1]["table3_max_real_eig"] < -1e-7
+    return rows
+
+

@@ -1,0 +1,119 @@
+"""Everything the toolkit writes goes through here: atomic files and folders, JSON, NetCDF.
+
+A result file is written to a temporary file in its own folder and renamed into place, so
+a reader (or a resumed sweep) never sees half a file; a report folder is built in a
+temporary sibling folder and its files moved in at the end (:func:`atomic_folder`).
+Output folders are checked before any work is done (:func:`check_output_folder`).
+
+Errors are :class:`~maglev_ctrl.errors.MaglevError` / ``ParameterError`` with one line
+naming the path (and, for a checked folder, the argument it came from).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from .errors import MaglevError, ParameterError
+
+__all__ = ["atomic_write", "write_text", "write_json", "write_netcdf", "json_clean",
+           "atomic_folder", "check_output_folder"]
+
+
+def atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp_path)`` on a temporary file next to ``path``, then rename it to
+    ``path`` (no half files). The file gets the umask's ordinary mode."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{path}': {exc.strerror or exc}") from None
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)       # mkstemp makes 0600; results are ordinary files
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{path}': {exc.strerror or exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_text(path: Path, text: str) -> None:
+    """A text file, atomically."""
+    atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text))
+
+
+def json_clean(x):
+    """JSON-safe copy: numpy scalars and arrays to Python, non-finite floats to None,
+    dataclasses with a ``to_json`` method through it."""
+    import numpy as np
+
+    if hasattr(x, "to_json") and not isinstance(x, type):
+        return json_clean(x.to_json())
+    if isinstance(x, dict):
+        return {k: json_clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return json_clean(x.tolist())
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_json(path: Path, data) -> None:
+    """JSON (non-finite numbers as null), indented, atomically."""
+    write_text(path, json.dumps(json_clean(data), indent=2) + "\n")
+
+
+def write_netcdf(path: Path, ds) -> None:
+    """An xarray Dataset as NetCDF3 through scipy (no extra dependency), atomically; units
+    are in the variables' attributes."""
+    atomic_write(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
+
+
+@contextlib.contextmanager
+def atomic_folder(out: Path):
+    """``with atomic_folder(out) as tmp:`` write files into ``tmp``; on success they are
+    moved into ``out`` (created if needed), on failure nothing of them reaches ``out``."""
+    out = Path(out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{out}': {exc.strerror or exc}") from None
+    try:
+        yield tmp
+        out.mkdir(parents=True, exist_ok=True)
+        for f in tmp.iterdir():
+            f.replace(out / f.name)
+    except OSError as exc:
+        raise MaglevError(f"cannot write '{out}': {exc.strerror or exc}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def check_output_folder(value, name: str = "out") -> Path:
+    """An output folder checked before any work is done: an existing file, or a path below
+    a file, is refused (ParameterError naming ``name``)."""
+    out = Path(value)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"{name} = '{value}' exists and is not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ParameterError(f"{name} = '{value}': '{parent}' is not a folder")
+            break
+    return out
