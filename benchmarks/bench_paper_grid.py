@@ -17,11 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maglev_ctrl import zn_report
-from maglev_ctrl.integrate import newmark_for
-from maglev_ctrl.model import Model
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.sweep import run_sweep
+from maglev_ctrl import Model, paper, run_sweep, tune
+from maglev_ctrl.solvers.newmark import newmark_for
 
 
 def main():
@@ -35,7 +32,7 @@ def main():
         newmark_for(Model(paper())).step_fast      # build + compile (or load the cached .so)
         t_build = time.perf_counter() - t0
         t1 = time.perf_counter()
-        tuning = zn_report.tune(paper(), check_speed_kmh=None, with_paper=False)
+        tuning = tune(paper(), check_speed_kmh=None, with_paper=False)
         tuned = tuning.tuned_params()
         t_tune = time.perf_counter() - t1
         speeds = np.arange(100.0, 700.01, 5.0)

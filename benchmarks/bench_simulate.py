@@ -22,10 +22,11 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from maglev_ctrl.integrate import (Route, newmark_for, reference_initial_state, reference_ode,
-                                   reference_state_scale, simulate)
-from maglev_ctrl.model import Model
-from maglev_ctrl.parameters import paper
+from maglev_ctrl import Model, paper, simulate
+from maglev_ctrl.solvers.newmark import newmark_for
+from maglev_ctrl.solvers.reference import (reference_initial_state, reference_ode,
+                                           reference_state_scale)
+from maglev_ctrl.solvers.route import Route
 
 
 def metrics_from_states(model, route, p, sol_t, sol_x):
@@ -41,9 +42,10 @@ def metrics_from_states(model, route, p, sol_t, sol_x):
 
 
 def run_radau(model, speed_kmh, dt, rtol):
-    p = model.p_vector(speed_kmh, aero_on=True, dt=dt)
-    route = Route(model, p[0], p[1])
-    eq = model.equilibrium(p)
+    pi = model.run_inputs(speed_kmh, aero_on=True, dt=dt)
+    p = pi.vector()
+    route = Route(model, pi.speed_m_s, pi.dt_s)
+    eq = model.equilibrium(pi)
     ode, _, _ = reference_ode(model, route)
     x, t = ca.SX.sym("x", ode.size1_in(0)), ca.SX.sym("t")
     rhs = ca.Function("rhs", [t, x], [ode(x, t, p)])
@@ -76,54 +78,55 @@ def main():
 
     cold = simulate(model, args.speed, aero=True, dt=args.dt).raise_if_failed().summary
     warm = min((simulate(model, args.speed, aero=True, dt=args.dt).raise_if_failed().summary
-                for _ in range(3)), key=lambda s: s["wall_time_s"])
-    steps = warm["steps"]
+                for _ in range(3)), key=lambda s: s.wall_time_s)
+    steps = warm.steps
     # the pure stepping cost: the accumulated step Function alone, on one core
-    p = model.p_vector(args.speed, aero_on=True, dt=args.dt)
+    pi = model.run_inputs(args.speed, aero_on=True, dt=args.dt)
+    p = pi.vector()
     F = nw.accumulated(1024)
-    route = Route(model, p[0], p[1])
-    fr = route.forcing(np.arange(1, 1025) * p[1] + 1.0, np.zeros(1024, int), model.layout.n_window)
+    route = Route(model, pi.speed_m_s, pi.dt_s)
+    fr = route.forcing(np.arange(1, 1025) * pi.dt_s + 1.0, np.zeros(1024, int), model.layout.n_window)
     f = np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(1024, -1),
                         fr["dPhi"].transpose(0, 2, 1).reshape(1024, -1), fr["r"], fr["rdot"]], 1).T
-    eq = model.equilibrium(p)
+    eq = model.equilibrium(pi)
     X0 = np.zeros(nw.nX)
-    X0[:4] = eq["qv"]
-    X0[3 * nw.n2:3 * nw.n2 + nw.n1] = eq["y"]
+    X0[:4] = eq.qv
+    X0[3 * nw.n2:3 * nw.n2 + nw.n1] = eq.y
     F(X0, f, p)
     t1 = time.perf_counter()
     for _ in range(5):
         F(X0, f, p)
     per_step = (time.perf_counter() - t1) / (5 * 1024)
     print(f"Newmark at {args.speed:g} km/h, dt {args.dt * 1e3:g} ms: {steps} steps, "
-          f"cold {cold['wall_time_s']:.3f} s, warm {warm['wall_time_s']:.3f} s "
-          f"({warm['wall_time_s'] / steps * 1e6:.1f} us/step all-in; step Function alone "
-          f"{per_step * 1e6:.1f} us/step, Newton iterations <= {warm['newton_iterations_max']})")
+          f"cold {cold.wall_time_s:.3f} s, warm {warm.wall_time_s:.3f} s "
+          f"({warm.wall_time_s / steps * 1e6:.1f} us/step all-in; step Function alone "
+          f"{per_step * 1e6:.1f} us/step, Newton iterations <= {warm.newton_iterations_max})")
 
     t1 = time.perf_counter()
     # the truth is sampled 4x finer than dt so that its maxima do not miss peaks
     truth = simulate(model, args.speed, aero=True, dt=args.dt / 4, integrator="idas",
                      reference_tol=1e-9).raise_if_failed().summary
     print(f"truth: IDAS rtol 1e-9, output every dt/4, in {time.perf_counter() - t1:.1f} s: a_v,max "
-          f"{truth['a_v_max']:.5f} m/s^2, a_mid,max {truth['a_mid_max_departure']:.4f} m/s^2")
+          f"{truth.a_v_max:.5f} m/s^2, a_mid,max {truth.a_mid_max_departure:.4f} m/s^2")
 
     def errors(av, am):
-        return abs(av / truth["a_v_max"] - 1), abs(am / truth["a_mid_max_departure"] - 1)
+        return abs(av / truth.a_v_max - 1), abs(am / truth.a_mid_max_departure - 1)
 
-    e_nm = errors(warm["a_v_max"], warm["a_mid_max_departure"])
+    e_nm = errors(warm.a_v_max, warm.a_mid_max_departure)
     print(f"Newmark errors: a_v,max {e_nm[0]:.3%}, a_mid,max {e_nm[1]:.3%}")
 
-    rows = [("Newmark (ours)", warm["wall_time_s"], e_nm)]
+    rows = [("Newmark (ours)", warm.wall_time_s, e_nm)]
     for div in (2, 4):
         s = simulate(model, args.speed, aero=True, dt=args.dt / div).raise_if_failed().summary
-        e = errors(s["a_v_max"], s["a_mid_max_departure"])
-        rows.append((f"Newmark dt/{div}", s["wall_time_s"], e))
+        e = errors(s.a_v_max, s.a_mid_max_departure)
+        rows.append((f"Newmark dt/{div}", s.wall_time_s, e))
     for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7):
         s = simulate(model, args.speed, aero=True, dt=args.dt, integrator="idas",
                      reference_tol=rtol).summary
-        e = errors(s["a_v_max"], s["a_mid_max_departure"])
-        print(f"  IDAS rtol {rtol:g}: {s['wall_time_s']:.2f} s, errors {e[0]:.3%}, {e[1]:.3%}")
+        e = errors(s.a_v_max, s.a_mid_max_departure)
+        print(f"  IDAS rtol {rtol:g}: {s.wall_time_s:.2f} s, errors {e[0]:.3%}, {e[1]:.3%}")
         if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
-            rows.append((f"IDAS rtol {rtol:g}", s["wall_time_s"], e))
+            rows.append((f"IDAS rtol {rtol:g}", s.wall_time_s, e))
             break
     if not args.quick:
         for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
@@ -137,7 +140,7 @@ def main():
     print("\nat equal or better accuracy than Newmark at dt = {:g} ms:".format(args.dt * 1e3))
     print(f"{'integrator':32s} {'wall s':>8s} {'x Newmark':>10s} {'err a_v':>8s} {'err a_mid':>9s}")
     for name, wall, e in rows:
-        print(f"{name:32s} {wall:8.3f} {wall / warm['wall_time_s']:10.1f} {e[0]:8.3%} {e[1]:9.3%}")
+        print(f"{name:32s} {wall:8.3f} {wall / warm.wall_time_s:10.1f} {e[0]:8.3%} {e[1]:9.3%}")
 
 
 if __name__ == "__main__":

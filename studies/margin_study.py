@@ -21,8 +21,7 @@ The method and the findings are in docs/stability.md; OUT/summary.md lists the n
 
 import sys
 
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.stability import margin_study
+from maglev_ctrl import margin_study, paper
 
 args = [a for a in sys.argv[1:] if not a.startswith("--")]
 out = args[0] if args else "out/margin_study"

@@ -11,8 +11,7 @@ midspan a_max of the departure girder; both with and without aerodynamic forces.
 
 import sys
 
-from maglev_ctrl.parameters import paper
-from maglev_ctrl.study import paper_study
+from maglev_ctrl import paper, paper_study
 
 out = sys.argv[1] if len(sys.argv) > 1 else "out/paper"
 

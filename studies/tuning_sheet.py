@@ -5,14 +5,13 @@
 
 import sys
 
-from maglev_ctrl import zn_report
-from maglev_ctrl.parameters import paper
+from maglev_ctrl import paper, tune, write_tuning_sheet
 
 out = sys.argv[1] if len(sys.argv) > 1 else "out/tune"
 
 # The plant at standstill on the rigid approach; all 8 magnets share one gain.
-tuning = zn_report.tune(paper(), rule="zn-pi", speed_kmh=0.0, at="approach")
-zn_report.write(tuning, out)
+tuning = tune(paper(), rule="zn-pi", speed_kmh=0.0, at="approach")
+write_tuning_sheet(tuning, out)
 
 up = tuning.ultimate
 print(f"K_cr = {up.K_cr:.4g} V m/A, T_cr = {up.T_cr * 1e3:.3g} ms; "

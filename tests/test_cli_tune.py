@@ -22,6 +22,7 @@ def test_linearize_writes_named_matrices(tmp_path):
     assert sum(1 for re, im in d["open_loop_eigenvalues"] if re > 1e-9) == 2
 
 
+@pytest.mark.slow
 def test_tune_writes_sheet_and_params(tmp_path):
     """tune writes zn.json, zn_report.md, figures and a loadable params file."""
     params = tmp_path / "p.toml"

@@ -112,6 +112,7 @@ def paper_model():
     return Model(paper())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("aero", [False, True])
 @pytest.mark.parametrize("speed", [100.0, 300.0, 500.0, 700.0])
 def test_default_gains_levitate_100_to_700_kmh(paper_model, speed, aero):
@@ -131,6 +132,7 @@ def reference_300():
                     reference_tol=1e-8).raise_if_failed()
 
 
+@pytest.mark.slow
 def test_newmark_matches_idas_at_300kmh(paper_model, reference_300, capsys):
     """Closed loop, irregularity and aero at 300 km/h: a_v,max within 1 % at dt = 1 ms;
     departure-girder midspan a_max within 2 % at dt = 0.25 ms, converging at order ~2."""

@@ -131,6 +131,7 @@ def test_profile_variance_converges_with_many_components():
     assert np.sum(sample(ir).amplitude ** 2) / 2 == pytest.approx(_band_integral(ir), rel=2e-3)
 
 
+@pytest.mark.slow
 def test_sampled_profile_psd_matches_eq14():
     """The Welch PSD of sampled profiles (30 seeds) matches eq 14 within 20% in log bins.
 

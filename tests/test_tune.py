@@ -1,5 +1,5 @@
-"""Linearisation and Ziegler-Nichols tuning, against finite differences, textbook plants,
-the physics-notes derivations, and nonlinear runs."""
+"""Ziegler-Nichols tuning against textbook plants, the physics-notes derivations, and
+nonlinear runs (the linearisation itself: tests/test_linearise.py)."""
 
 import math
 
@@ -76,54 +76,6 @@ def test_textbook_without_upper_crossing_is_not_applicable():
     """1/(s+1): stable for every gain, no ultimate point: the tuner says so, no number."""
     up = ultimate_point(_siso([1], [1, 1]))
     assert not up.applicable and up.K_cr is None and "no finite ultimate gain" in up.reason
-
-
-def test_linearisation_matches_finite_differences(model):
-    """A, B equal central differences of the nonlinear plant at the equilibrium (1e-6)."""
-    pl = linearize(model, 400.0, "midspan", aero=True)
-    lay = model.layout
-    K, n2 = lay.n_magnets, lay.n_second
-    keep = np.r_[np.arange(K), 2 * K + lay.n_deriv + np.arange(lay.n_delay)]
-    from maglev_ctrl.design.linearise import _mode_shapes_at
-    Phi, dPhi = _mode_shapes_at(model, "midspan")
-    p = model.run_inputs(400.0, aero_on=True).open_loop().vector()
-
-    def f(x, u):
-        y = np.zeros(lay.n_first)
-        y[keep] = x[2 * n2:]
-        F, yd, *_ = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, np.zeros(K), np.zeros(K),
-                                u + pl.trim.u, p)
-        return np.concatenate([x[n2:2 * n2], np.asarray(F).ravel() / model.mass_diagonal(),
-                               np.asarray(yd).ravel()[keep]])
-
-    x0, u0 = pl.x0, np.zeros(K)
-    assert np.max(np.abs(f(x0, u0))) < 1e-6
-    hs = np.maximum(np.abs(x0), 1e-3) * 1e-6
-    Afd = np.column_stack([(f(x0 + h * e, u0) - f(x0 - h * e, u0)) / (2 * h)
-                           for h, e in zip(hs, np.eye(len(x0)))])
-    Bfd = np.column_stack([(f(x0, u0 + 1e-4 * e) - f(x0, u0 - 1e-4 * e)) / 2e-4 for e in np.eye(K)])
-    for J, Jfd in ((pl.A, Afd), (pl.B, Bfd)):
-        scale = np.abs(J).max(axis=1, keepdims=True) + 1e-300
-        assert np.max(np.abs(J - Jfd) / scale) < 1e-6
-
-
-def test_girder_eigenvalues_are_the_modal_frequencies(plant, model):
-    """On the approach the girder block is uncoupled: its eigenvalues are the damped modes."""
-    ev = np.linalg.eigvals(plant.A)
-    g = paper().guideway
-    for n in range(1, g.modes_per_span + 1):
-        w = (n * math.pi / g.span_length_m) ** 2 * math.sqrt(g.flexural_rigidity_Nm2 / g.mass_per_length_kg_m)
-        zeta_w = g.damping_Ns_m2 / (2 * g.mass_per_length_kg_m)
-        target = complex(-zeta_w, math.sqrt(w ** 2 - zeta_w ** 2))
-        assert np.min(np.abs(ev - target)) < 1e-6 * w
-
-
-def test_linearisation_is_a_named_statespace(plant):
-    """python-control StateSpace with named states, inputs u_k and outputs e_k, h_k."""
-    assert isinstance(plant.sys, control.StateSpace)
-    assert plant.sys.input_labels == [f"u_{k}" for k in range(1, 9)]
-    assert plant.sys.output_labels[:8] == [f"e_{k}" for k in range(1, 9)]
-    assert plant.sys.state_labels[0] == "u_b" and "gamma_1" in plant.sys.state_labels
 
 
 def _flux_only(literal: bool, K: int = 8, delay: float = 0.0):
@@ -222,6 +174,7 @@ def tuned(design):
     return g
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("aero", [False, True])
 @pytest.mark.parametrize("speed", [100.0, 400.0, 700.0])
 def test_tuned_gains_levitate(model, tuned, speed, aero):
@@ -231,6 +184,7 @@ def test_tuned_gains_levitate(model, tuned, speed, aero):
     assert 0.015 < run.summary.gap_min < run.summary.gap_max < 0.045
 
 
+@pytest.mark.slow
 def test_tune_workflow_and_report(tmp_path):
     """The whole workflow writes zn.json with the required fields and the figures."""
     from maglev_ctrl.design import tuning_report

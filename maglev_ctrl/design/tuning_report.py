@@ -20,12 +20,21 @@ __all__ = ["write", "report_markdown"]
 
 
 def _figures(t: Tuning, folder: Path) -> list[str]:
-    plt = pyplot()
+    """Every figure of the sheet that the tuning has data for; returns the file names."""
+    names = [_root_locus(t, folder)]
+    if t.margins is not None:
+        names += [_bode(t.margins, folder), _nyquist(t.margins, folder)]
+        if t.responses:
+            names.append(_responses(t.responses, folder))
+        if t.nonlinear:
+            names.append(_nonlinear_trace(t.nonlinear, folder))
+    return names
 
-    names = []
+
+def _root_locus(t: Tuning, folder: Path) -> str:
+    """Closed-loop eigenvalues over the P sweep, crossings marked."""
     up = t.ultimate
-    # root locus: eigenvalues over the P sweep, crossings marked
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = pyplot().subplots(figsize=(7, 5))
     ks = up.sweep["gains"]
     sel = np.linspace(0, len(ks) - 1, min(len(ks), 600)).astype(int)
     pts = np.concatenate([up.sweep["eigenvalues"][i] for i in sel])
@@ -43,12 +52,12 @@ def _figures(t: Tuning, folder: Path) -> list[str]:
     ax.set_title("Closed-loop eigenvalues over the Kp sweep (x: axis crossings)")
     fig.colorbar(sc, label="log10 Kp (V m/A)")
     fig.tight_layout()
-    names.append(save_figure(fig, folder, "root_locus.png"))
-    if t.margins is None:
-        return names
-    m = t.margins
-    # Bode of the characteristic loci of L = -C P
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    return save_figure(fig, folder, "root_locus.png")
+
+
+def _bode(m, folder: Path) -> str:
+    """Bode of the characteristic loci of L = -C P."""
+    fig, (a1, a2) = pyplot().subplots(2, 1, sharex=True, figsize=(7, 6))
     mag = np.sort(np.abs(m.loci), axis=1)
     a1.loglog(m.omega / (2 * np.pi), mag, lw=0.8)
     a1.axhline(1, color="k", lw=0.5)
@@ -61,9 +70,12 @@ def _figures(t: Tuning, folder: Path) -> list[str]:
     a2.set_xlabel("frequency (Hz)")
     a1.set_title("Bode: characteristic loci of the return ratio L = -C P (tuned gains)")
     fig.tight_layout()
-    names.append(save_figure(fig, folder, "bode.png"))
-    # Nyquist of the loci with the critical point
-    fig, ax = plt.subplots(figsize=(6, 6))
+    return save_figure(fig, folder, "bode.png")
+
+
+def _nyquist(m, folder: Path) -> str:
+    """Nyquist of the characteristic loci with the critical point."""
+    fig, ax = pyplot().subplots(figsize=(6, 6))
     for j in range(m.loci.shape[1]):
         lj = m.loci[:, j]
         ax.plot(lj.real, lj.imag, ".", ms=1)
@@ -78,38 +90,42 @@ def _figures(t: Tuning, folder: Path) -> list[str]:
     ax.legend()
     ax.set_title("Nyquist: characteristic loci of L(jw), w > 0")
     fig.tight_layout()
-    names.append(save_figure(fig, folder, "nyquist.png"))
-    # step and disturbance responses
-    if t.responses:
-        fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-        for ax, (key, title) in zip(axs, (("reference", "1 % step of the flux reference"),
-                                          ("disturbance", "step force 5 % of the weight on the frame"))):
-            tt, yy = t.responses[key]
-            ax.plot(tt, yy * 1e3)
-            ax.set_xlabel("time (s)")
-            ax.set_ylabel("mean gap change (mm)")
-            ax.set_title(title)
-            ax.grid(True, lw=0.3)
-        fig.tight_layout()
-        names.append(save_figure(fig, folder, "responses.png"))
-    if t.nonlinear:
-        nl = t.nonlinear
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.plot(nl.time, nl.gap * 1e3, lw=0.6)
-        for b in nl.bounds_m:
-            ax.axhline(b * 1e3, color="r", ls="--", lw=0.8)
+    return save_figure(fig, folder, "nyquist.png")
+
+
+def _responses(responses: dict, folder: Path) -> str:
+    """Linear step and disturbance responses of the mean gap."""
+    fig, axs = pyplot().subplots(1, 2, figsize=(10, 4))
+    for ax, (key, title) in zip(axs, (("reference", "1 % step of the flux reference"),
+                                      ("disturbance", "step force 5 % of the weight on the frame"))):
+        tt, yy = responses[key]
+        ax.plot(tt, yy * 1e3)
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("gap h_k (mm)")
-        ax.set_title(f"Nonlinear run with the tuned gains, {nl.speed_kmh:g} km/h, "
-                     f"aero {'on' if nl.aero else 'off'} (all magnets)")
-        fig.tight_layout()
-        names.append(save_figure(fig, folder, "nonlinear_check.png"))
-    return names
+        ax.set_ylabel("mean gap change (mm)")
+        ax.set_title(title)
+        ax.grid(True, lw=0.3)
+    fig.tight_layout()
+    return save_figure(fig, folder, "responses.png")
+
+
+def _nonlinear_trace(nl, folder: Path) -> str:
+    """The gaps of the nonlinear verification run with their bounds."""
+    fig, ax = pyplot().subplots(figsize=(8, 4))
+    ax.plot(nl.time, nl.gap * 1e3, lw=0.6)
+    for b in nl.bounds_m:
+        ax.axhline(b * 1e3, color="r", ls="--", lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("gap h_k (mm)")
+    ax.set_title(f"Nonlinear run with the tuned gains, {nl.speed_kmh:g} km/h, "
+                 f"aero {'on' if nl.aero else 'off'} (all magnets)")
+    fig.tight_layout()
+    return save_figure(fig, folder, "nonlinear_check.png")
 
 
 def report_markdown(t: Tuning, figures: list[str]) -> str:
+    """The tuning sheet's Markdown: plant, loop, critical point, gains, margins, the
+    nonlinear check, the paper's Table 3 side by side, assumptions and figures."""
     d = t.to_json()
-    up = t.ultimate
     L = []
     L.append("# Ziegler-Nichols tuning sheet: EMS maglev levitation loop\n")
     verdict = ("**PASSED**" if (t.gains and d["closed_loop_max_real_eig"] < 0
@@ -127,6 +143,19 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
     ol = np.linalg.eigvals(t.plant.A)
     L.append(f"* Linear plant: {t.plant.A.shape[0]} states, open-loop eigenvalues with Re > 0: "
              + ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in ol[ol.real > 1e-9]) + ".\n")
+    L += _loop_and_critical_point(t, d)
+    L += _rule_and_gains(t)
+    L += _margins(t)
+    L += _other_points(t)
+    L += _nonlinear(t)
+    L += _paper_side_by_side(t)
+    L += closing_sections(d["assumptions"], figures)
+    return "\n".join(L)
+
+
+def _loop_and_critical_point(t, d) -> list[str]:
+    L = []
+    up = t.ultimate
     L.append("## Loop\n")
     L.append(f"{d['loop']}. Swept gain: {d['swept_gain']}.\n")
     L.append("## Critical point\n")
@@ -144,6 +173,12 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                  f"(f = {1 / up.T_cr:.4g} Hz).\n")
         L.append("`control.margin()` on this plant would return one crossing only; the tuner "
                  "takes every crossing from the closed-loop eigenvalues (physics-notes s.4).\n")
+    return L
+
+
+def _rule_and_gains(t) -> list[str]:
+    L = []
+    up = t.ultimate
     L.append("## Rule and gains\n")
     if t.gains:
         a, ti, td = RULES[t.rule]
@@ -155,6 +190,11 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
         L.append(f"Kp lies {'inside' if inside else 'OUTSIDE'} the design window.\n")
     else:
         L.append("No gains: Ziegler-Nichols does not apply here (see above).\n")
+    return L
+
+
+def _margins(t) -> list[str]:
+    L = []
     if t.margins:
         m = t.margins
         L.append("## Margins of the tuned loop\n")
@@ -164,6 +204,11 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                  f"{m.pm_deg:.3g} | {m.delay_margin_s * 1e3:.3g} | {m.ms:.3g} |\n")
         L.append("Gain margins are factors on the whole controller (the loop is stable between "
                  "them); phase and delay margins are common to every channel.\n")
+    return L
+
+
+def _other_points(t) -> list[str]:
+    L = []
     if t.other_points:
         L.append("### The same gains at other operating points\n")
         L.append("| speed (km/h) | where | aero | closed-loop max Re (1/s) | gm lower | gm upper | PM (deg) | delay margin (ms) | Ms |")
@@ -184,6 +229,11 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                      f"controller factors {worst['gm_lower']:.3g}-{worst['gm_upper']:.3g} only. "
                      "Over a girder the vehicle-girder coupling (the girder's modes in the loop) "
                      "eats into the margins of a design tuned on the rigid approach.\n")
+    return L
+
+
+def _nonlinear(t) -> list[str]:
+    L = []
     if t.nonlinear:
         n = t.nonlinear
         L.append("## Nonlinear verification\n")
@@ -193,6 +243,11 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                  f"{n.bounds_m[0] * 1e3:g}-{n.bounds_m[1] * 1e3:g} mm), car-body "
                  f"a_v,max {n.a_v_max:.3g} m/s^2: **{'passed' if n.passed else 'FAILED'}**"
                  + (f" ({n.message})" if n.message else "") + ".\n")
+    return L
+
+
+def _paper_side_by_side(t) -> list[str]:
+    L = []
     if t.paper:
         L.append("## The paper's Table 3 side by side\n")
         L.append("Table 3: K_cr = 0.095, T_cr = 0.15 s, Kp = 0.043, Ki = 0.34 (Kp = 0.45 K_cr, "
@@ -215,8 +270,7 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
                  "almost exactly the girder's first period (1/6.48 Hz = 0.154 s), which suggests "
                  "Yau's oscillation was a vehicle-girder mode. No interpretation found here makes "
                  "Table 3 come out.\n")
-    L += closing_sections(d["assumptions"], figures)
-    return "\n".join(L)
+    return L
 
 
 

@@ -41,6 +41,7 @@ import scipy.linalg
 from ..errors import ParameterError
 from . import aero as aero_mod
 from . import irregularity as irr
+from . import plant
 from .inputs import SIZE as N_INPUTS
 from .inputs import RunInputs
 from .parameters import Parameters
@@ -229,110 +230,17 @@ class Model:
     # ---------------------------------------------------------------------------------------
     @cached_property
     def core(self) -> ca.Function:
-        """The plant: forces on the vehicle DOFs, first-order rates, and magnet quantities.
-
-        ``core(qv[4], vv[4], y, w[K], wdot[K], r[K], rdot[K], u[K], p) ->
-        (Fv[4], ydot, G[K], h[K], V[K], i[K], e[K])``
-
-        * ``Fv``: right-hand side of ``M_v qv'' = Fv`` (eqs 3-4 with errata 3-5): suspension,
-          magnet forces, weight, aerodynamic loads; N and N m.
-        * ``ydot``: eq 6 (flux), eq 7 (integral of the flux error), Pade delay states.
-        * ``G`` magnet forces (eq 5, N, up on the frame, down on the rail), ``h`` gaps (m),
-          ``V`` coil voltages after the delay (V), ``i = gamma h`` currents (A), ``e`` the
-          flux error ``gamma_ref - gamma`` the controller acts on (A/m).
-
-        ``w, wdot``: girder deflection under the magnets, downward positive, and its total
-        time derivative; ``r, rdot``: rail irregularity under the magnets and its total time
-        derivative (both m, m/s); ``u``: an external voltage command added to the
-        controller's (V; zero in runs, the input of the linearised loop).
-        """
-        P = self.params
-        K, lay = self.layout.n_magnets, self.layout
-        v = P.vehicle
-        literal = P.simulation.paper_literal
-        qv, vv = ca.SX.sym("qv", 4), ca.SX.sym("vv", 4)
-        y = ca.SX.sym("y", lay.n_first)
-        w, wdot = ca.SX.sym("w", K), ca.SX.sym("wdot", K)
-        r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
-        u = ca.SX.sym("u", K)
-        p = ca.SX.sym("p", N_INPUTS)
-        ri = RunInputs.of(p)
-        speed, kp, ki, gh, gd, aero_on, kd = (ri.speed_m_s, ri.kp, ri.ki, ri.gap_gain,
-                                               ri.gap_rate_gain, ri.aero_on, ri.kd)
-        u_b, th_b, u_v, th_v = qv[0], qv[1], qv[2], qv[3]
-        du_b, dth_b, du_v, dth_v = vv[0], vv[1], vv[2], vv[3]
-        d = ca.DM(self.offsets)
-        gamma, z = y[:K], y[K:2 * K]
-        h0 = P.magnet.nominal_gap_m
-
-        # gap, eq 8 with errata 1-2 (physics-notes s.2)
-        rise = u_b + d * th_b
-        drise = du_b + d * dth_b
-        if literal:
-            h = h0 + rise + r
-            dh = drise + rdot
-        else:
-            h = h0 - rise + r - w
-            dh = -drise + rdot - wdot
-        # magnet force, eq 5: G = kappa0 (i/h)^2 = kappa0 gamma^2
-        G = self.kappa0 * gamma ** 2
-        # controller, eq 7 + gap-dependent flux reference (physics-notes s.3)
-        gamma_ref = self.gamma0 + gh * (h - h0) + gd * dh
-        e = gamma_ref - gamma
-        v_cmd = self.V0 + kp * e + ki * z + u
-        ydot_filter = []
-        if lay.derivative:   # Kd s / (1 + s Tf) on the flux error: x_f' = (e - x_f) / Tf
-            tf = P.controller.derivative_filter_s
-            xf = y[2 * K:3 * K]
-            v_cmd = v_cmd + kd * (e - xf) / tf
-            ydot_filter = [(e - xf) / tf]
-        ydot_delay = []
-        if self.delay_ss is not None:
-            A, B, C, D = (ca.DM(m) for m in self.delay_ss)
-            xd = ca.reshape(y[2 * K + lay.n_deriv:], lay.pade_order, K)
-            volt = []
-            for k in range(K):
-                ydot_delay.append(A @ xd[:, k] + B * v_cmd[k])
-                volt.append(C @ xd[:, k] + D * v_cmd[k])
-            V = ca.vertcat(*volt)
-        else:
-            V = v_cmd
-        # flux circuit, eq 6: Gamma0 d(i/h)/dt + R0 i = V,  i = gamma h
-        current = gamma * h
-        dgamma = (V - P.magnet.coil_resistance_ohm * current) / self.Gamma0
-        # aerodynamics, eq 13 (erratum 5: on the car body unless applied_to = 'frame')
-        on_frame = literal or P.aero.applied_to == "frame"
-        th_aero, du_aero = (th_b, du_b) if on_frame else (th_v, du_v)
-        alpha = th_aero
-        if P.aero.heave_induced_angle:
-            alpha = alpha - du_aero / ca.fmax(speed, 1e-3)
-        lift, moment = aero_mod.loads(P.aero, self.table, speed, alpha, aero_on)
-        # vehicle, eqs 3-4 with total quantities (errata 3-4)
-        l = v.length_m
-        kh, ch = v.suspension_stiffness_N_m2 * l, v.suspension_damping_Ns_m2 * l
-        kt, ct = v.suspension_stiffness_N_m2 * l ** 3 / 12, v.suspension_damping_Ns_m2 * l ** 3 / 12
-        f_heave = -ch * (du_b - du_v) - kh * (u_b - u_v)
-        f_pitch = -ct * (dth_b - dth_v) - kt * (th_b - th_v)
-        Fv = ca.vertcat(
-            f_heave + ca.sum1(G) - self.weight_N + (lift if on_frame else 0),
-            f_pitch + ca.dot(d, G) + (moment if on_frame else 0),
-            -f_heave + (0 if on_frame else lift),
-            -f_pitch + (0 if on_frame else moment),
-        )
-        ydot = ca.vertcat(dgamma, e, *ydot_filter, *ydot_delay)
-        return ca.Function("core", [qv, vv, y, w, wdot, r, rdot, u, p],
-                           [Fv, ydot, G, h, V, current, e],
-                           ["qv", "vv", "y", "w", "wdot", "r", "rdot", "u", "p"],
-                           ["Fv", "ydot", "G", "h", "V", "i", "e"])
+        """Vehicle, magnets, controller, delay, aero (:func:`~.plant.core_function`)."""
+        return plant.core_function(self)
 
     @cached_property
     def girder(self) -> ca.Function:
-        """Modal girder equations of the spans in the window (see :meth:`girder_function`)."""
+        """Modal girder equations of the spans in the window (:func:`~.plant.girder_function`)."""
         return self.girder_function(self.layout.n_window)
 
     @cached_property
     def plant(self) -> ca.Function:
-        """The coupled plant on the window of spans (see :meth:`plant_function`)."""
+        """The coupled plant on the window of spans (:func:`~.plant.plant_function`)."""
         return self.plant_function(self.layout.n_window)
 
     @cached_property
@@ -341,72 +249,16 @@ class Model:
         return self.plant_function(self.params.guideway.n_spans)
 
     def girder_function(self, n_spans: int, n_loads: int | None = None) -> ca.Function:
-        """Modal girder equations (eqs 10-12) of ``n_spans`` spans under ``n_loads`` point
-        loads (default: the K magnets).
-
-        ``girder(qg, vg, G[K], Phi[K x ng], dPhi[K x ng], p) -> (Fg[ng], w[K], wdot[K])``
-
-        ``Fg`` is the right-hand side of ``(m L/2) qg'' = Fg = Phi^T G - (c L/2) qg' -
-        (EI (n pi/L)^4 L/2) qg`` (eq 11 times L/2); ``w = Phi qg`` the deflection under the
-        magnets (down positive) and ``wdot = Phi qg' + v dPhi qg`` its total rate; ``w`` and
-        ``wdot`` do not depend on ``G``.
-        ``Phi[k, j n]`` is the n-th mode shape of window span j at magnet k (zero when the
-        magnet is not on that span or the span is rigid), ``dPhi`` its slope d/dx.
-        """
-        K = self.layout.n_magnets if n_loads is None else n_loads
-        ng = n_spans * self.layout.n_modes
-        qg, vg = ca.SX.sym("qg", ng), ca.SX.sym("vg", ng)
-        G = ca.SX.sym("G", K)
-        Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
-        p = ca.SX.sym("p", N_INPUTS)
-        kn = ca.DM(np.tile(self.modal_stiffness, n_spans))
-        Fg = Phi.T @ G - self.modal_damping * vg - kn * qg
-        w = Phi @ qg
-        wdot = Phi @ vg + RunInputs.of(p).speed_m_s * (dPhi @ qg)
-        return ca.Function("girder", [qg, vg, G, Phi, dPhi, p], [Fg, w, wdot],
-                           ["qg", "vg", "G", "Phi", "dPhi", "p"], ["Fg", "w", "wdot"])
+        """:func:`~.plant.girder_function` for ``n_spans`` spans and ``n_loads`` loads."""
+        return plant.girder_function(self, n_spans, n_loads)
 
     def plant_function(self, n_spans: int) -> ca.Function:
-        """Coupled vehicle + ``n_spans`` girders: ``M q'' = F``, ``y' = g``.
+        """:func:`~.plant.plant_function` coupling the vehicle with ``n_spans`` spans."""
+        return plant.plant_function(self, n_spans)
 
-        ``plant(q, v, y, Phi, dPhi, r, rdot, u, p) -> (F[n2], ydot, G, h, V, i, e)``: the one
-        right-hand side every integrator and the linearisation use (``u``: see :attr:`core`).
-        """
-        lay = self.layout
-        K, ng = lay.n_magnets, n_spans * lay.n_modes
-        q, v = ca.SX.sym("q", 4 + ng), ca.SX.sym("v", 4 + ng)
-        y = ca.SX.sym("y", lay.n_first)
-        girder = self.girder_function(n_spans)
-        Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
-        r, rdot = ca.SX.sym("r", K), ca.SX.sym("rdot", K)
-        u = ca.SX.sym("u", K)
-        p = ca.SX.sym("p", N_INPUTS)
-        _, w, wdot = girder(q[4:], v[4:], ca.SX.zeros(K), Phi, dPhi, p)
-        Fv, ydot, G, h, V, i, e = self.core(q[:4], v[:4], y, w, wdot, r, rdot, u, p)
-        Fg, _, _ = girder(q[4:], v[4:], G, Phi, dPhi, p)
-        F = ca.vertcat(Fv, Fg)
-        return ca.Function("plant", [q, v, y, Phi, dPhi, r, rdot, u, p], [F, ydot, G, h, V, i, e],
-                           ["q", "v", "y", "Phi", "dPhi", "r", "rdot", "u", "p"],
-                           ["F", "ydot", "G", "h", "V", "i", "e"])
-
-    # ---------------------------------------------------------------------------------------
-    def residual_scales(self, p: ca.SX) -> tuple:
-        """Row scales that make the collocation residual dimensionless (docs/model.md).
-
-        Force rows / G0, moment rows / (G0 l/2), girder rows / G0; first-order rows are
-        rates: times (gamma_N dt) they are the state error of one step, divided by gamma0
-        (flux), V0/(Ki + R0 h0 / 1 s) (integral) and V0 (delay states).
-        """
-        lay = self.layout
-        half = self.params.vehicle.length_m / 2
-        mech = np.concatenate([[1 / self.G0, 1 / (self.G0 * half), 1 / self.G0,
-                                1 / (self.G0 * half)], np.full(lay.n_girder, 1 / self.G0)])
-        K = lay.n_magnets
-        ki = RunInputs.of(p).ki
-        R0h0 = self.V0 / self.gamma0
-        first = ca.vertcat(ca.DM.ones(K) / self.gamma0, ca.DM.ones(K) * (ki + R0h0) / self.V0,
-                           ca.DM.ones(lay.n_deriv) / self.gamma0, ca.DM.ones(lay.n_delay) / self.V0)
-        return ca.DM(mech), first
+    def residual_scales(self, p) -> tuple:
+        """Row scales of the collocation residual (:func:`~.plant.residual_scales`)."""
+        return plant.residual_scales(self, p)
 
     # ---------------------------------------------------------------------------------------
     def initial_guess(self) -> dict:

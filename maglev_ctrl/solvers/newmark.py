@@ -28,7 +28,7 @@ import numpy as np
 from ..physics.inputs import RunInputs
 from ..physics.model import N_INPUTS, Model
 
-__all__ = ["NewmarkIntegrator", "newmark_for", "structural_key"]
+__all__ = ["NewmarkIntegrator", "newmark_for", "structural_key", "model_rhs"]
 
 
 class NewmarkIntegrator:
@@ -59,23 +59,13 @@ class NewmarkIntegrator:
     @classmethod
     def for_model(cls, model: Model) -> "NewmarkIntegrator":
         """The vehicle + window-girder step of a model (forcing: vec Phi, vec dPhi, r, rdot)."""
-        lay = model.layout
-        K, ng = lay.n_magnets, lay.n_girder
-        q, v = ca.SX.sym("q", lay.n_second), ca.SX.sym("v", lay.n_second)
-        y = ca.SX.sym("y", lay.n_first)
-        f = ca.SX.sym("f", 2 * K * ng + 2 * K)
-        p = ca.SX.sym("p", N_INPUTS)
-        Phi = ca.reshape(f[:K * ng], K, ng)
-        dPhi = ca.reshape(f[K * ng:2 * K * ng], K, ng)
-        r, rdot = f[2 * K * ng:2 * K * ng + K], f[2 * K * ng + K:]
-        F, g, G, h, V, i, _ = model.plant(q, v, y, Phi, dPhi, r, rdot, ca.DM.zeros(K), p)
-        rhs = ca.Function("vehicle_rhs", [q, v, y, f, p], [F, g, ca.vertcat(G, h, V, i)])
-        s = model.params.simulation
-        return cls(rhs, model.mass_diagonal(), model.residual_scales, s.newmark_beta,
-                   s.newmark_gamma, s.max_newton_iter)
+        sim = model.params.simulation
+        return cls(model_rhs(model), model.mass_diagonal(), model.residual_scales,
+                   sim.newmark_beta, sim.newmark_gamma, sim.max_newton_iter)
 
-    @cached_property
-    def step(self) -> ca.Function:
+    def _collocation(self):
+        """The step's residual at t1 in the unknowns ``w = [a1, y'1]`` (SX), its scaled
+        RMS norm, and the update of the state once ``w`` is known."""
         beta, gam = self.beta, self.gamma
         n2, n1 = self.n2, self.n1
         X = ca.SX.sym("X", self.nX)
@@ -93,10 +83,16 @@ class NewmarkIntegrator:
         mech_scale, first_scale = self.scales(p)
         res = ca.vertcat((ca.DM(self.mass) * a1 - F) * mech_scale,
                          (yd1 - g) * first_scale * (gam * dt))
-        nres = n2 + n1
-        rnorm = ca.norm_2(res) / math.sqrt(nres)
+        rnorm = ca.norm_2(res) / math.sqrt(n2 + n1)
         rfun = ca.Function("collocation_residual", [w, X, f, p], [res, rnorm])
-        # one Newton iteration: w <- w - J(w)^-1 r(w), then the residual at the new w
+        post = ca.Function("advance", [w, X, f, p], [ca.vertcat(q1, v1, a1, y1, yd1), out])
+        return (w, X, f, p), res, rfun, post
+
+    def _newton_iteration(self, syms, res, rfun) -> ca.Function:
+        """One Newton iteration ``w <- w - J(w)^-1 r(w)`` and the residual at the new ``w``,
+        skipped (``Function.conditional``) once converged."""
+        w, X, f, p = syms
+        nres = self.n2 + self.n1
         jfun = ca.Function("collocation_jacobian", [w, X, f, p], [ca.jacobian(res, w)])
         wM, rM, nM = ca.MX.sym("w", nres), ca.MX.sym("r_in", nres), ca.MX.sym("n_in")
         XM, fM, pM = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf), ca.MX.sym("p", N_INPUTS)
@@ -109,9 +105,15 @@ class NewmarkIntegrator:
         r_new, n_new = rfun(w_new, XM, fM, pM)
         update = ca.Function("newton_update", [wM, rM, nM, XM, fM, pM], [w_new, r_new, n_new])
         keep = ca.Function("newton_keep", [wM, rM, nM, XM, fM, pM], [wM, rM, nM])
-        newton = ca.Function.conditional("newton_iteration", [keep], update)
-        post = ca.Function("advance", [w, X, f, p], [ca.vertcat(q1, v1, a1, y1, yd1), out])
-        # MX: the Newton iterations unrolled; once converged, the rest are skipped at no cost
+        return ca.Function.conditional("newton_iteration", [keep], update)
+
+    @cached_property
+    def step(self) -> ca.Function:
+        """``newmark_step(X, f, p) -> (X1, diag, out)``: predictor, then the Newton
+        iterations unrolled (MX); once converged, the rest are skipped at no cost."""
+        n2, n1 = self.n2, self.n1
+        syms, res, rfun, post = self._collocation()
+        newton = self._newton_iteration(syms, res, rfun)
         Xm, fm = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf)
         pm = ca.MX.sym("p", N_INPUTS)
         wm = ca.vertcat(Xm[2 * n2:3 * n2], Xm[3 * n2 + n1:])      # predictor: a1 = a0, y'1 = y'0
@@ -160,6 +162,23 @@ class NewmarkIntegrator:
 
 
 
+def model_rhs(model: Model) -> ca.Function:
+    """``vehicle_rhs(q, v, y, f, p) -> (F, g, [G; h; V; i])``: the model's window plant with
+    the per-step forcing packed in ``f = [vec Phi, vec dPhi, r, rdot]``."""
+    lay = model.layout
+    K, ng = lay.n_magnets, lay.n_girder
+    q, v = ca.SX.sym("q", lay.n_second), ca.SX.sym("v", lay.n_second)
+    y = ca.SX.sym("y", lay.n_first)
+    f = ca.SX.sym("f", 2 * K * ng + 2 * K)
+    p = ca.SX.sym("p", N_INPUTS)
+    Phi = ca.reshape(f[:K * ng], K, ng)
+    dPhi = ca.reshape(f[K * ng:2 * K * ng], K, ng)
+    r, rdot = f[2 * K * ng:2 * K * ng + K], f[2 * K * ng + K:]
+    F, g, G, h, V, i, _ = model.plant(q, v, y, Phi, dPhi, r, rdot, ca.DM.zeros(K), p)
+    return ca.Function("vehicle_rhs", [q, v, y, f, p], [F, g, ca.vertcat(G, h, V, i)])
+
+
+#: one integrator per model structure (:func:`structural_key`), shared across models
 _shared: dict[str, NewmarkIntegrator] = {}
 
 
@@ -170,14 +189,13 @@ def newmark_for(model: Model) -> NewmarkIntegrator:
     irregularity profile and seed, the speed, the step, the gains) share one integrator, so
     a sweep over speeds or seeds builds the step Function once per process.
     """
-    nw = model.__dict__.get("_newmark")
-    if nw is None:
+    def build():
         key = structural_key(model.params)
-        nw = _shared.get(key)
-        if nw is None:
-            nw = _shared[key] = NewmarkIntegrator.for_model(model)
-        model.__dict__["_newmark"] = nw
-    return nw
+        if key not in _shared:
+            _shared[key] = NewmarkIntegrator.for_model(model)
+        return _shared[key]
+
+    return model.cached("newmark", build)
 
 
 def structural_key(params) -> str:
