@@ -27,6 +27,7 @@ from ..errors import ParameterError
 __all__ = [
     "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation",
     "Parameters", "paper", "load", "loads", "dumps", "PRESETS", "PAPER_ERRATA", "NOT_IN_PAPER",
+    "RUN_INPUT_FIELDS", "structural_text",
 ]
 
 
@@ -459,3 +460,21 @@ def dumps(params: Parameters) -> str:
                          f"[{md['unit']}] {md['doc']}")
         lines.append("")
     return "\n".join(lines)
+
+
+#: fields that reach the compiled model functions as run-time inputs (``RunInputs``), not as
+#: constants, each with the neutral value :func:`structural_text` gives it
+RUN_INPUT_FIELDS = {"simulation.speed_kmh": 300.0, "simulation.dt_s": 1e-3,
+                    "simulation.unbalanced_tol": 1e-6, "controller.kp": 1.0,
+                    "controller.ki": 1.0, "controller.gap_gain": 1.0,
+                    "controller.gap_rate_gain": 1.0, "aero.enabled": True}
+
+
+def structural_text(params: Parameters) -> str:
+    """The part of a parameter set that shapes the compiled functions, as TOML text: the
+    run-time inputs (:data:`RUN_INPUT_FIELDS`) and the irregularity (it reaches the step as
+    forcing) set to neutral values; a derivative gain only by whether it is there (it adds
+    the filter states)."""
+    neutral = params.replace(irregularity=Irregularity(), **RUN_INPUT_FIELDS,
+                             **{"controller.kd": 1.0 if params.controller.kd > 0 else 0.0})
+    return dumps(neutral)

@@ -199,17 +199,8 @@ def newmark_for(model: Model) -> NewmarkIntegrator:
 
 
 def structural_key(params) -> str:
-    """The parameters that shape the step Function, as text (irregularity, speed, dt and
-    gains removed: they reach the step as inputs)."""
-    from ..physics.parameters import Irregularity, dumps
+    """The parameters that shape the step Function (:func:`~maglev_ctrl.physics.parameters.
+    structural_text`: speed, dt, gains and the irregularity reach the step as inputs)."""
+    from ..physics.parameters import structural_text
 
-    c = params.controller
-    neutral = params.replace(
-        irregularity=Irregularity(),
-        **{"simulation.speed_kmh": 300.0, "simulation.dt_s": 1e-3,
-           "simulation.unbalanced_tol": 1e-6, "controller.kp": 1.0, "controller.ki": 1.0,
-           "controller.kd": 1.0 if c.kd > 0 else 0.0, "controller.gap_gain": 1.0,
-           "controller.gap_rate_gain": 1.0, "aero.enabled": True})
-    return dumps(neutral)
-
-
+    return structural_text(params)
