@@ -110,10 +110,11 @@ def check_output_folder(value, name: str = "out") -> Path:
     a file, is refused (ParameterError naming ``name``)."""
     out = Path(value)
     if out.exists() and not out.is_dir():
-        raise ParameterError(f"{name} = '{value}' exists and is not a folder")
+        raise ParameterError(f"{name} = '{value}' exists and is not a folder", argument=name)
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise ParameterError(f"{name} = '{value}': '{parent}' is not a folder")
+                raise ParameterError(f"{name} = '{value}': '{parent}' is not a folder",
+                                     argument=name)
             break
     return out

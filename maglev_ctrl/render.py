@@ -54,10 +54,11 @@ def save_figure(fig, folder: Path, name: str, dpi: int = 120) -> str:
     return name
 
 
-def closing_sections(assumptions: list[str], figures: list[str]) -> list[str]:
-    """The closing sections every report shares: its assumptions, then its figures."""
+def closing_sections(assumptions: list[str], figures: list[str], folder: str = "") -> list[str]:
+    """The closing sections every report shares: its assumptions, then its figures
+    (``folder``: where the figure files are, relative to the report, e.g. ``"tuning/"``)."""
     out = ["## Assumptions\n"] + [f"* {a}" for a in assumptions] + [""]
     if figures:
         out.append("## Figures\n")
-        out += [f"![{f}]({f})\n" for f in figures]
+        out += [f"![{f}]({folder}{f})\n" for f in figures]
     return out

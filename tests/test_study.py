@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 import xarray as xr
 
 from maglev_ctrl.physics.parameters import paper
@@ -39,6 +40,7 @@ def test_verdicts_follow_the_numbers():
     assert v == {1: False, 2: False, 3: False, 4: False}
 
 
+@pytest.mark.slow
 def test_quick_study_end_to_end(tmp_path):
     """study paper --quick: every claim gets a verdict, no failed run, all files written."""
     res = paper_study(paper(), tmp_path, quick=True, progress=False)

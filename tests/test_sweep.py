@@ -49,6 +49,7 @@ def numbers(ds: xr.Dataset) -> xr.Dataset:
 
 # ---- resume after SIGKILL ---------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_to_the_uninterrupted_dataset(tmp_path, capsys):
     """SIGKILL the whole sweep (parent and pool workers) once some runs are saved; the rerun
     computes exactly the missing ones and ends with the uninterrupted sweep's numbers."""
@@ -236,6 +237,7 @@ def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
 
 # ---- Dask (last: a client leaves threads behind in this process) --------------------------------
 
+@pytest.mark.slow
 def test_dask_cluster_computes_the_local_numbers(tmp_path):
     """Two real worker processes of a LocalCluster on loopback, two seeds; the dataset equals
     the local process pool's number for number."""

@@ -122,7 +122,7 @@ def _nonlinear_trace(nl, folder: Path) -> str:
     return save_figure(fig, folder, "nonlinear_check.png")
 
 
-def report_markdown(t: Tuning, figures: list[str]) -> str:
+def report_markdown(t: Tuning, figures: list[str], figure_folder: str = "") -> str:
     """The tuning sheet's Markdown: plant, loop, critical point, gains, margins, the
     nonlinear check, the paper's Table 3 side by side, assumptions and figures."""
     d = t.to_json()
@@ -149,7 +149,7 @@ def report_markdown(t: Tuning, figures: list[str]) -> str:
     L += _other_points(t)
     L += _nonlinear(t)
     L += _paper_side_by_side(t)
-    L += closing_sections(d["assumptions"], figures)
+    L += closing_sections(d["assumptions"], figures, figure_folder)
     return "\n".join(L)
 
 
@@ -274,10 +274,12 @@ def _paper_side_by_side(t) -> list[str]:
 
 
 
-def write(t: Tuning, out: Path) -> None:
-    """zn.json, zn_report.md and figures into ``out`` (atomically: a temp folder, then moved)."""
+def write(t: Tuning, out: Path) -> list[str]:
+    """zn.json, zn_report.md and figures into ``out`` (atomically: a temp folder, then moved);
+    returns the figure file names."""
     with atomic_folder(Path(out)) as tmp:
         figs = _figures(t, tmp)
         data = t.to_json()
         (tmp / "zn.json").write_text(json.dumps(json_clean(data), indent=2) + "\n")
         (tmp / "zn_report.md").write_text(report_markdown(t, figs))
+    return figs

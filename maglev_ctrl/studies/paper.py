@@ -14,11 +14,16 @@ a_v,max vs speed (eq 15), Fig. 7 the departure girder's midspan a_max vs speed. 
 :func:`paper_study` computes everything and writes ``report.md`` with a verdict for each
 claim from the computed numbers, plus a step-size check and the sensitivity of claim 3 to
 the (unknown) aerodynamic table.
+
+This module owns the computation: the study (:func:`paper_study`, :class:`StudyResult`),
+the verdicts (:func:`claim_verdicts`, :func:`band_ratios`), the step-size check
+(:func:`step_size_check`), the aerodynamic-table sensitivity, and the numbers the figures
+show. :mod:`~maglev_ctrl.studies.paper_report` renders them (``report.md``, Figs. 5-7 and
+the aero ratio); every file is written atomically through :mod:`maglev_ctrl.files`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -27,11 +32,13 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from ..errors import MaglevError
+from ..files import atomic_folder, write_json, write_netcdf, write_text
 from ..physics import irregularity as irr
 from ..physics import parameters as prm
-from ..errors import MaglevError
 
-__all__ = ["paper_study", "CLAIMS", "claim_verdicts", "band_ratios", "flipped_table"]
+__all__ = ["paper_study", "StudyResult", "CLAIMS", "claim_verdicts", "band_ratios",
+           "status_names", "step_size_check", "flipped_table"]
 
 CLAIMS = {
     1: "The Z-N-tuned PI controller keeps the vehicle levitated at every speed (100-700 km/h).",
@@ -41,20 +48,31 @@ CLAIMS = {
        "600 km/h and differ above.",
 }
 
+#: the 100 km/h speed bands of the aero-on / aero-off ratios, km/h ([lo, hi))
 BANDS = [(100, 200), (200, 300), (300, 400), (400, 500), (500, 600), (600, 700.01)]
 
 
+# ---- the sweep's numbers ------------------------------------------------------------------------
+
 def _sel(ds: xr.Dataset, var: str, aero: str) -> xr.DataArray:
+    """``var`` of the aero-on or aero-off runs against speed (mean over the seeds)."""
     da = ds[var].sel(aero=aero)
     if "seed" in da.dims:
         da = da.mean("seed")
     return da
 
 
+def _aero_ratio(ds: xr.Dataset, var: str) -> xr.DataArray:
+    """aero-on / aero-off ratio of ``var`` against speed (-)."""
+    return _sel(ds, var, "on") / _sel(ds, var, "off")
+
+
 def band_ratios(ds: xr.Dataset, var: str) -> list[dict]:
-    """Mean aero-on / aero-off ratio of ``var`` per 100 km/h band."""
-    on, off = _sel(ds, var, "on"), _sel(ds, var, "off")
-    ratio = (on / off)
+    """Mean aero-on / aero-off ratio of ``var`` per 100 km/h band.
+
+    Returns one dict per band that has finite ratios: ``band`` ("100-200", km/h),
+    ``mean_ratio``, ``min_ratio``, ``max_ratio`` (-) and ``n`` (speeds in the band)."""
+    ratio = _aero_ratio(ds, var)
     out = []
     for lo, hi in BANDS:
         r = ratio.where((ratio.speed_kmh >= lo) & (ratio.speed_kmh < hi), drop=True)
@@ -63,6 +81,11 @@ def band_ratios(ds: xr.Dataset, var: str) -> list[dict]:
             out.append(dict(band=f"{lo}-{int(hi)}", mean_ratio=float(r.mean()),
                             min_ratio=float(r.min()), max_ratio=float(r.max()), n=int(r.size)))
     return out
+
+
+def _is_top_band(b: dict) -> bool:
+    """The 600-700 km/h band (where the paper's claims 3 and 4 look)."""
+    return b["band"].startswith("600")
 
 
 def _spearman(x, y) -> float:
@@ -84,19 +107,33 @@ def status_names(ds: xr.Dataset) -> np.ndarray:
     return st.values.astype(str)
 
 
-def claim_verdicts(ds: xr.Dataset, h0: float, sensitivity: list[dict] | None = None) -> list[dict]:
-    """A verdict for each claim from the sweep dataset (see module docstring)."""
-    out = []
-    status = status_names(ds)
-    n_fail = int(np.sum(status != "ok"))
+def _failed_runs(ds: xr.Dataset) -> list[dict]:
+    """The runs that did not complete: speed (km/h), aero, status name."""
+    names = xr.DataArray(status_names(ds), dims=ds["status"].dims, coords=ds["status"].coords)
+    failed = []
+    for v in ds.speed_kmh.values:
+        for a in ds.aero.values:
+            for s in np.atleast_1d(names.sel(speed_kmh=v, aero=a).values):
+                if s != "ok":
+                    failed.append(dict(speed_kmh=float(v), aero=str(a), status=str(s)))
+    return failed
+
+
+# ---- the verdicts -----------------------------------------------------------------------------
+
+def _claim_1(ds: xr.Dataset, h0: float) -> dict:
+    n_fail = int(np.sum(status_names(ds) != "ok"))
     gmin, gmax = float(np.nanmin(ds.gap_min.values)), float(np.nanmax(ds.gap_max.values))
     ok1 = n_fail == 0 and gmin > 0.5 * h0 and gmax < 1.5 * h0
-    out.append(dict(claim=1, text=CLAIMS[1], holds=bool(ok1),
-                    criterion="every run completes and every gap stays in [0.5 h0, 1.5 h0]",
-                    evidence=(
+    return dict(claim=1, text=CLAIMS[1], holds=bool(ok1),
+                criterion="every run completes and every gap stays in [0.5 h0, 1.5 h0]",
+                evidence=(
         f"{ds.status.size - n_fail} of {ds.status.size} runs completed; gaps "
         f"{gmin * 1e3:.2f}-{gmax * 1e3:.2f} mm against h0 = {h0 * 1e3:g} mm"
-        + (f"; {n_fail} runs failed" if n_fail else ""))))
+        + (f"; {n_fail} runs failed" if n_fail else "")))
+
+
+def _claim_2(ds: xr.Dataset) -> dict:
     ev2, holds2 = [], True
     for aero in ("off", "on"):
         a = _sel(ds, "a_v_max", aero)
@@ -107,13 +144,16 @@ def claim_verdicts(ds: xr.Dataset, h0: float, sensitivity: list[dict] | None = N
         ev2.append(f"aero {aero}: {lo:.3g} m/s^2 at {float(a.speed_kmh.min()):g} km/h to {hi:.3g} "
                    f"m/s^2 at {float(a.speed_kmh.max()):g} km/h (x{hi / lo:.2f}), Spearman rank "
                    f"correlation with speed {rho:.3f}")
-    out.append(dict(claim=2, text=CLAIMS[2], holds=bool(holds2),
-                    criterion="Spearman rank correlation of a_v,max with speed > 0.9 and "
-                              "a_v,max(700) > a_v,max(100), aero on and off",
-                    evidence="; ".join(ev2)))
+    return dict(claim=2, text=CLAIMS[2], holds=bool(holds2),
+                criterion="Spearman rank correlation of a_v,max with speed > 0.9 and "
+                          "a_v,max(700) > a_v,max(100), aero on and off",
+                evidence="; ".join(ev2))
+
+
+def _claim_3(ds: xr.Dataset, sensitivity: list[dict] | None) -> dict:
     br = band_ratios(ds, "a_v_max")
-    above = [b for b in br if b["band"].startswith("600")]
-    below = [b for b in br if not b["band"].startswith("600")]
+    above = [b for b in br if _is_top_band(b)]
+    below = [b for b in br if not _is_top_band(b)]
     amp_above = bool(above) and above[0]["mean_ratio"] > 1.0
     more_above = bool(above and below) and above[0]["mean_ratio"] > max(b["mean_ratio"] for b in below)
     holds3 = amp_above and more_above and all(b["mean_ratio"] >= 1.0 for b in br)
@@ -122,28 +162,47 @@ def claim_verdicts(ds: xr.Dataset, h0: float, sensitivity: list[dict] | None = N
     if sensitivity:
         ev3 += ". Sensitivity to the aerodynamic table (ratio at the top speed band): " + "; ".join(
             f"{s['variant']}: {s['ratio_600_700']:.3f}" for s in sensitivity)
-    out.append(dict(claim=3, text=CLAIMS[3], holds=bool(holds3), evidence=ev3,
-                    criterion="aero-on / aero-off a_v,max >= 1 in every 100 km/h band, > 1 "
-                              "and largest in 600-700 km/h",
-                    note="The paper's coefficient table (its Fig. 3) is not available; the "
-                         "verdict is for the shipped illustrative table and the variants shown."))
+    return dict(claim=3, text=CLAIMS[3], holds=bool(holds3), evidence=ev3,
+                criterion="aero-on / aero-off a_v,max >= 1 in every 100 km/h band, > 1 "
+                          "and largest in 600-700 km/h",
+                note="The paper's coefficient table (its Fig. 3) is not available; the "
+                     "verdict is for the shipped illustrative table and the variants shown.")
+
+
+def _claim_4(ds: xr.Dataset) -> dict:
     bm = band_ratios(ds, "a_mid_max_departure")
-    dev_below = max((abs(b["mean_ratio"] - 1) for b in bm if not b["band"].startswith("600")), default=0)
-    dev_above = max((abs(b["mean_ratio"] - 1) for b in bm if b["band"].startswith("600")), default=0)
+    dev_below = max((abs(b["mean_ratio"] - 1) for b in bm if not _is_top_band(b)), default=0)
+    dev_above = max((abs(b["mean_ratio"] - 1) for b in bm if _is_top_band(b)), default=0)
     holds4 = dev_below < 0.05 and dev_above > 2 * dev_below
-    out.append(dict(claim=4, text=CLAIMS[4], holds=bool(holds4),
-                    criterion="band-mean aero-on / aero-off girder a_max within 5 % of 1 below "
-                              "600 km/h, and deviating at least twice as much above",
-                    evidence=(
+    return dict(claim=4, text=CLAIMS[4], holds=bool(holds4),
+                criterion="band-mean aero-on / aero-off girder a_max within 5 % of 1 below "
+                          "600 km/h, and deviating at least twice as much above",
+                evidence=(
         "aero-on / aero-off departure a_max per band: " + ", ".join(
             f"{b['band']} km/h {b['mean_ratio']:.3f}" for b in bm)
-        + f"; largest deviation below 600 km/h {dev_below:.1%}, above {dev_above:.1%}")))
-    return out
+        + f"; largest deviation below 600 km/h {dev_below:.1%}, above {dev_above:.1%}"))
 
+
+def claim_verdicts(ds: xr.Dataset, h0: float, sensitivity: list[dict] | None = None) -> list[dict]:
+    """A verdict for each claim from the sweep dataset (see module docstring).
+
+    Parameters
+    ----------
+    ds : the sweep's Dataset (dims speed_kmh, aero and optionally seed)
+    h0 : nominal gap, m (claim 1's bounds are 0.5 h0 and 1.5 h0)
+    sensitivity : the aerodynamic-table variants (quoted in claim 3's evidence)
+
+    Returns one dict per claim: ``claim``, ``text``, ``holds``, ``criterion``, ``evidence``
+    (and ``note`` for claim 3).
+    """
+    return [_claim_1(ds, h0), _claim_2(ds), _claim_3(ds, sensitivity), _claim_4(ds)]
+
+
+# ---- the other computations -------------------------------------------------------------------
 
 def flipped_table(table_path: str, out_csv: Path) -> Path:
     """The same coefficients mirrored in alpha (C(alpha) -> C(-alpha)): equal values at 0,
-    opposite slopes dC/dalpha. Written as a CSV the model can read."""
+    opposite slopes dC/dalpha. Written (atomically) as a CSV the model can read."""
     from ..physics.aero import load_table
 
     t = load_table(table_path)
@@ -151,23 +210,15 @@ def flipped_table(table_path: str, out_csv: Path) -> Path:
     lines = ["# maglev_ctrl study variant: the table mirrored in alpha (opposite slopes)",
              f"# source: {t.source}", "alpha_deg,C_y,C_M"]
     lines += [f"{float(x)!r},{float(y)!r},{float(z)!r}" for x, y, z in zip(a, t.c_y[::-1], t.c_m[::-1])]
-    out_csv.write_text("\n".join(lines) + "\n")
+    write_text(out_csv, "\n".join(lines) + "\n")
     return out_csv
 
 
-@dataclass
-class StudyResult:
-    out: Path
-    verdicts: list
-    timings: dict
-    failed: list = field(default_factory=list)
-
-
 def step_size_check(params: prm.Parameters, speeds, dt: float) -> list[dict]:
-    """a_v,max and departure a_max at dt, dt/2, dt/4; errors against dt/4 extrapolated
-    (Richardson, second order) at each speed."""
-    from ..solvers.simulate import simulate
+    """a_v,max and departure a_max (m/s^2) at dt, dt/2, dt/4 (dt in s, aero on); errors
+    against dt/4 extrapolated (Richardson, second order) at each speed (km/h)."""
     from ..physics.model import Model
+    from ..solvers.simulate import simulate
 
     model = Model(params)
     rows = []
@@ -189,89 +240,10 @@ def step_size_check(params: prm.Parameters, speeds, dt: float) -> list[dict]:
     return rows
 
 
-def _figures(ds: xr.Dataset, params: prm.Parameters, out: Path, sens: list[dict]) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from scipy.signal import welch
-
-    from ..physics.model import Model
-
-    names = []
-    # Fig. 5: the profile under the vehicle's path and its PSD against eq 14
-    m = Model(params)
-    ir = params.irregularity
-    g = params.guideway
-    x = np.linspace(m.x_front_start, g.n_spans * g.span_length_m, 8001)
-    r, _ = irr.evaluate(m.rail_irregularity, x)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 7))
-    a1.plot(x, r * 1e3, lw=0.6)
-    for j in range(g.n_spans + 1):
-        a1.axvline(j * g.span_length_m, color="0.8", lw=0.5)
-    a1.set_xlabel("x along the guideway (m; span supports grey)")
-    a1.set_ylabel("rail irregularity r (mm, up)")
-    a1.set_title(f"Fig. 5: rail irregularity (eq 14, seed {ir.seed}, rms "
-                 f"{np.std(r[x > m.x_front_start + ir.taper_m]) * 1e3:.2f} mm)")
-    dx = 0.25
-    xs = np.arange(0, 2500, dx)
-    dens = []
-    for seed in range(1, 21):
-        f = irr.profile_function(prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0}), -1e9)
-        rr, _ = irr.evaluate(f, xs)
-        om, pxx = welch(rr, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
-        dens.append(pxx)
-    band = (om >= 2 * np.pi / ir.wavelength_max_m) & (om <= 2 * np.pi / ir.wavelength_min_m)
-    a2.loglog(om[band], np.mean(dens, axis=0)[band], label="sampled (Welch, mean of 20 seeds)")
-    a2.loglog(om[band], irr.psd(om[band], ir), "k--", label="eq 14")
-    a2.set_xlabel("spatial frequency Omega (rad/m)")
-    a2.set_ylabel("PSD (m^2 / (rad/m))")
-    a2.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig5_irregularity.png", dpi=120)
-    plt.close(fig)
-    names.append("fig5_irregularity.png")
-    for var, fname, title, ylabel in (
-            ("a_v_max", "fig6_av_max.png", "Fig. 6: car-body a_v,max (eq 15) vs speed",
-             "a_v,max (m/s^2)"),
-            ("a_mid_max_departure", "fig7_a_mid_max.png",
-             "Fig. 7: departure-girder midspan a_max vs speed", "a_max (m/s^2)")):
-        fig, ax = plt.subplots(figsize=(8, 4.5))
-        for aero, style in (("off", "o-"), ("on", "s-")):
-            da = _sel(ds, var, aero)
-            ax.plot(da.speed_kmh, da, style, ms=3, lw=1, label=f"aero {aero}")
-        ax.axvline(g.span_length_m * 3.6 * Model(params).omega_modes[0] / (2 * np.pi), color="0.6",
-                   ls=":", label="first resonance speed f1 L")
-        ax.set_xlabel("speed v (km/h)")
-        ax.set_ylabel(ylabel)
-        ax.set_title(title)
-        ax.grid(True, lw=0.3)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=120)
-        plt.close(fig)
-        names.append(fname)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for var, label in (("a_v_max", "car body a_v,max"), ("a_mid_max_departure", "girder a_max")):
-        ratio = _sel(ds, var, "on") / _sel(ds, var, "off")
-        ax.plot(ratio.speed_kmh, ratio, "o-", ms=3, lw=1, label=label)
-    for s in sens:
-        ax.plot(s["speeds_kmh"], s["ratios"], "x--", lw=0.8, label=f"a_v,max, {s['variant']}")
-    ax.axhline(1, color="k", lw=0.5)
-    ax.set_xlabel("speed v (km/h)")
-    ax.set_ylabel("aero-on / aero-off (-)")
-    ax.set_title("Amplification by the aerodynamic loads")
-    ax.grid(True, lw=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "fig_aero_ratio.png", dpi=120)
-    plt.close(fig)
-    names.append("fig_aero_ratio.png")
-    return names
-
-
 def _sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress) -> list[dict]:
     """Claim 3 under other aerodynamic tables: twice the coefficients, and the table
-    mirrored in alpha (opposite slopes)."""
+    mirrored in alpha (opposite slopes). One dict per variant: its name, speeds (km/h), the
+    aero-on / aero-off a_v,max ratios and their mean at >= 600 km/h."""
     from .sweep import run_sweep
 
     flipped = flipped_table(params.aero.table, out / "aero_table_mirrored.csv")
@@ -281,7 +253,7 @@ def _sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress) -
     for name, p in variants:
         folder = out / "sensitivity" / name.split()[0].replace("(", "")
         ds = run_sweep(p, speeds, aero=("on", "off"), out=folder, workers=workers, progress=progress)
-        ratio = (_sel(ds, "a_v_max", "on") / _sel(ds, "a_v_max", "off"))
+        ratio = _aero_ratio(ds, "a_v_max")
         top = ratio.where(ratio.speed_kmh >= 600, drop=True)
         rows.append(dict(variant=name, speeds_kmh=ratio.speed_kmh.values.tolist(),
                          ratios=ratio.values.tolist(),
@@ -289,11 +261,101 @@ def _sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress) -
     return rows
 
 
-def paper_study(params: prm.Parameters, out: str | Path, quick: bool = False,
+def _irregularity_data(model, params: prm.Parameters) -> dict:
+    """Fig. 5's numbers: the profile under the vehicle's path (x m, r m, its rms m after the
+    taper) and its PSD (m^2/(rad/m), Welch, mean of seeds 1-20) against eq 14 over the
+    spectrum's band (Omega rad/m)."""
+    from scipy.signal import welch
+
+    ir = params.irregularity
+    g = params.guideway
+    x = np.linspace(model.x_front_start, g.n_spans * g.span_length_m, 8001)
+    r, _ = irr.evaluate(model.rail_irregularity, x)
+    dx = 0.25
+    xs = np.arange(0, 2500, dx)
+    dens = []
+    for seed in range(1, 21):
+        f = irr.profile_function(prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0}), -1e9)
+        rr, _ = irr.evaluate(f, xs)
+        om, pxx = welch(rr, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
+        dens.append(pxx)
+    band = (om >= 2 * np.pi / ir.wavelength_max_m) & (om <= 2 * np.pi / ir.wavelength_min_m)
+    return dict(x=x, r=r, seed=ir.seed, rms=np.std(r[x > model.x_front_start + ir.taper_m]),
+                supports=[j * g.span_length_m for j in range(g.n_spans + 1)],
+                omega=om[band], psd_sampled=np.mean(dens, axis=0)[band],
+                psd_eq14=irr.psd(om[band], ir))
+
+
+def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict]) -> dict:
+    """Everything the figures draw (see :func:`~maglev_ctrl.studies.paper_report.write_figures`):
+    Fig. 5's profile and PSD, the curves of Figs. 6-7 (speed km/h, m/s^2), the first
+    resonance speed f1 L (km/h), the aero-on / aero-off ratios and the table variants."""
+    from ..physics.model import Model
+
+    def curve(da: xr.DataArray) -> tuple:
+        return da.speed_kmh.values, da.values
+
+    model = Model(params)
+    responses = ("a_v_max", "a_mid_max_departure")
+    curves = {var: {aero: curve(_sel(ds, var, aero)) for aero in ("off", "on")} for var in responses}
+    ratios = {var: curve(_aero_ratio(ds, var)) for var in responses}
+    return dict(irregularity=_irregularity_data(model, params), curves=curves, ratios=ratios,
+                resonance_kmh=params.guideway.span_length_m * 3.6 * model.omega_modes[0] / (2 * np.pi),
+                variants=[(s["variant"], s["speeds_kmh"], s["ratios"]) for s in sens])
+
+
+# ---- the study --------------------------------------------------------------------------------
+
+@dataclass
+class StudyResult:
+    """What :func:`paper_study` returns (its files are in ``out``).
+
+    ``verdicts``: one dict per claim (:func:`claim_verdicts`); ``timings``: wall time of each
+    stage, s; ``failed``: the runs that did not complete (speed km/h, aero, status)."""
+
+    out: Path
+    verdicts: list
+    timings: dict
+    failed: list = field(default_factory=list)
+
+
+def _tune(params: prm.Parameters, out: Path, quick: bool):
+    """Z-N PI tuning at standstill: ``tuning/`` (the sheet), ``zn_report.md`` (the same sheet
+    with its figures in ``tuning/``) and ``tuned_params.toml``. Returns the Tuning and the
+    tuned parameters."""
+    from ..design import tuning as zn_tuning
+    from ..design import tuning_report
+
+    tuning = zn_tuning.tune(params, rule="zn-pi", speed_kmh=0.0, at="approach",
+                            check_speed_kmh=None if quick else 300.0)
+    if not tuning.ultimate.applicable:
+        raise MaglevError("Ziegler-Nichols does not apply to these parameters: "
+                          + tuning.ultimate.reason)
+    figures = tuning_report.write(tuning, out / "tuning")
+    write_text(out / "zn_report.md", tuning_report.report_markdown(tuning, figures, "tuning/"))
+    tuned = tuning.tuned_params()
+    write_text(out / "tuned_params.toml", prm.dumps(tuned))
+    return tuning, tuned
+
+
+def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
                 dt: float | None = None, workers: int | None = None,
                 scheduler: str | None = None, progress: bool = True) -> StudyResult:
-    """Run the whole paper study and write its files into ``out`` (see module docstring)."""
-    from ..design import tuning as zn_tuning, tuning_report
+    """Run the whole paper study and write its files into ``out`` (see module docstring).
+
+    Parameters
+    ----------
+    params : the vehicle, guideway and controller (the controller's Kp, Ki are tuned here)
+    out : output folder: ``report.md``, ``verdicts.json``, ``sweep.nc``, the figures,
+        ``zn_report.md``, ``tuned_params.toml``, ``tuning/``, ``sweep_runs/`` (resumable),
+        ``sensitivity/``
+    quick : coarse grid (100 km/h steps), fewer sensitivity and step-size speeds
+    dt : time step, s (default: ``params.simulation.dt_s``)
+    workers, scheduler, progress : passed to :func:`~maglev_ctrl.studies.sweep.run_sweep`
+
+    Every argument after ``out`` is keyword-only.
+    """
+    from . import paper_report
     from .sweep import run_sweep
 
     out = Path(out)
@@ -303,23 +365,13 @@ def paper_study(params: prm.Parameters, out: str | Path, quick: bool = False,
     if dt is not None:
         params = params.replace(**{"simulation.dt_s": dt})
     dt = params.simulation.dt_s
-    tuning = zn_tuning.tune(params, rule="zn-pi", speed_kmh=0.0, at="approach",
-                            check_speed_kmh=None if quick else 300.0)
-    if not tuning.ultimate.applicable:
-        raise MaglevError("Ziegler-Nichols does not apply to these parameters: "
-                          + tuning.ultimate.reason)
-    tuning_report.write(tuning, out / "tuning")
-    (out / "zn_report.md").write_text((out / "tuning" / "zn_report.md").read_text().replace(
-        "](", "](tuning/"))
-    tuned = tuning.tuned_params()
-    (out / "tuned_params.toml").write_text(prm.dumps(tuned))
+    tuning, tuned = _tune(params, out, quick)
     timings["tuning_s"] = time.perf_counter() - t0
     speeds = np.arange(100.0, 700.01, 100.0 if quick else 5.0)
     t1 = time.perf_counter()
     ds = run_sweep(tuned, speeds, aero=("on", "off"), out=out / "sweep_runs", workers=workers,
                    scheduler=scheduler, progress=progress)
     timings["sweep_s"] = time.perf_counter() - t1
-    from ..files import write_netcdf
     write_netcdf(out / "sweep.nc", ds)
     t2 = time.perf_counter()
     sens_speeds = np.array([300.0, 500.0, 700.0]) if quick else np.arange(400.0, 700.01, 50.0)
@@ -330,88 +382,16 @@ def paper_study(params: prm.Parameters, out: str | Path, quick: bool = False,
     steps = step_size_check(tuned, check_speeds, dt)
     timings["step_size_check_s"] = time.perf_counter() - t3
     t4 = time.perf_counter()
-    figs = _figures(ds, tuned, out, sens)
+    with atomic_folder(out) as tmp:
+        figs = paper_report.write_figures(_figure_data(ds, tuned, sens), tmp)
     verdicts = claim_verdicts(ds, params.magnet.nominal_gap_m, sens)
-    names = xr.DataArray(status_names(ds), dims=ds["status"].dims, coords=ds["status"].coords)
-    failed = []
-    for v in ds.speed_kmh.values:
-        for a in ds.aero.values:
-            for s in np.atleast_1d(names.sel(speed_kmh=v, aero=a).values):
-                if s != "ok":
-                    failed.append(dict(speed_kmh=float(v), aero=str(a), status=str(s)))
+    failed = _failed_runs(ds)
+    bands = list(zip(band_ratios(ds, "a_v_max"), band_ratios(ds, "a_mid_max_departure")))
     timings["figures_report_s"] = time.perf_counter() - t4
     timings["total_s"] = time.perf_counter() - t0
-    (out / "report.md").write_text(_report(params, tuned, tuning, ds, verdicts, steps, sens,
-                                           failed, figs, timings, quick, dt))
-    (out / "verdicts.json").write_text(json.dumps(dict(verdicts=verdicts, step_size=steps,
-                                                       timings=timings), indent=2, default=float))
+    write_text(out / "report.md", paper_report.report_markdown(
+        params=params, tuned=tuned, tuning=tuning, speeds=ds.speed_kmh.values,
+        verdicts=verdicts, bands=bands, steps=steps, sens=sens, failed=failed, figures=figs,
+        timings=timings, quick=quick, dt=dt))
+    write_json(out / "verdicts.json", dict(verdicts=verdicts, step_size=steps, timings=timings))
     return StudyResult(out, verdicts, timings, failed)
-
-
-def _report(params, tuned, tuning, ds, verdicts, steps, sens, failed, figs, timings, quick, dt) -> str:
-    c = tuned.controller
-    L = ["# The paper study: aerodynamic response of the EMS maglev vehicle on flexible girders\n"]
-    L.append(f"{'Quick look (coarse grid)' if quick else 'Full grid'}: speeds "
-             f"{float(ds.speed_kmh.min()):g}-{float(ds.speed_kmh.max()):g} km/h "
-             f"({ds.speed_kmh.size} speeds) x aero on/off, {params.guideway.n_spans} spans "
-             f"({params.guideway.n_spans * params.guideway.span_length_m:g} m), dt = {dt * 1e3:g} ms, "
-             f"irregularity seed {params.irregularity.seed}.\n")
-    L.append("## Controller\n")
-    L.append(f"Ziegler-Nichols PI on the linearised plant at standstill (see `zn_report.md`): "
-             f"K_cr = {tuning.ultimate.K_cr:.4g} V m/A, T_cr = {tuning.ultimate.T_cr * 1e3:.3g} ms "
-             f"-> Kp = {c.kp:.4g} V m/A, Ki = {c.ki:.4g} V m/(A s); gap feedback g_h = "
-             f"{c.gap_gain:g} A/m per m, g_d = {c.gap_rate_gain:g} A s/m per m; loop delay "
-             f"{c.loop_delay_s * 1e3:g} ms (Pade {c.pade_order}). The paper's own Table 3 gains "
-             "do not levitate the vehicle in a consistent model (`zn_report.md`, last table).\n")
-    L.append("## The paper's claims, checked\n")
-    L.append("| # | claim | holds here? | criterion | evidence |\n|---|---|---|---|---|")
-    for v in verdicts:
-        L.append(f"| {v['claim']} | {v['text']} | **{'yes' if v['holds'] else 'no'}** | "
-                 f"{v['criterion']} | {v['evidence']} |")
-    L.append("")
-    for v in verdicts:
-        if v.get("note"):
-            L.append(f"Claim {v['claim']}: {v['note']}\n")
-    L.append("## Aero-on / aero-off per 100 km/h band\n")
-    L.append("| band (km/h) | a_v,max ratio (mean, min-max) | girder a_max ratio (mean, min-max) |")
-    L.append("|---|---|---|")
-    for a, b in zip(band_ratios(ds, "a_v_max"), band_ratios(ds, "a_mid_max_departure")):
-        L.append(f"| {a['band']} | {a['mean_ratio']:.3f} ({a['min_ratio']:.3f}-{a['max_ratio']:.3f}) | "
-                 f"{b['mean_ratio']:.3f} ({b['min_ratio']:.3f}-{b['max_ratio']:.3f}) |")
-    L.append("")
-    if sens:
-        L.append("### Sensitivity of claim 3 to the aerodynamic table\n")
-        L.append("| table | speeds (km/h) | aero-on / aero-off a_v,max |\n|---|---|---|")
-        for s in sens:
-            L.append(f"| {s['variant']} | " + ", ".join(f"{v:g}" for v in s["speeds_kmh"]) + " | "
-                     + ", ".join(f"{r:.3f}" for r in s["ratios"]) + " |")
-        L.append("")
-    L.append("## Step-size check\n")
-    L.append("Maxima at dt, dt/2, dt/4 (aero on); error against the Richardson extrapolation "
-             "of dt/2 and dt/4 (second order).\n")
-    L.append("| speed (km/h) | quantity | dt | dt/2 | dt/4 | error at dt | at dt/2 | at dt/4 | observed order |")
-    L.append("|---|---|---|---|---|---|---|---|---|")
-    for r in steps:
-        for name in ("a_v_max", "a_mid_max_departure"):
-            q = r[name]
-            L.append(f"| {r['speed_kmh']:g} | {name} (m/s^2) | {q['dt/1']:.4g} | {q['dt/2']:.4g} | "
-                     f"{q['dt/4']:.4g} | {q['error']['dt/1']:.2%} | {q['error']['dt/2']:.2%} | "
-                     f"{q['error']['dt/4']:.2%} | {q['observed_order']:.2f} |")
-    L.append("")
-    L.append(f"So at dt = {dt * 1e3:g} ms the car-body figures (Fig. 6) carry the errors in the "
-             "first rows, the girder figures (Fig. 7) the larger ones in the second: girder "
-             "acceleration peaks need a finer step than the paper's 1 ms (`--dt`).\n")
-    L.append("## Failed runs\n")
-    L.append("None.\n" if not failed else "\n".join(
-        f"* {f['speed_kmh']:g} km/h, aero {f['aero']}: {f['status']}" for f in failed) + "\n")
-    L.append("## Assumptions\n")
-    for a in prm.NOT_IN_PAPER:
-        L.append(f"* {a}")
-    L.append("* errata applied to the paper's equations: see `docs/model.md` section 7")
-    L.append("")
-    L.append("## Time\n")
-    L.append(", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in timings.items()) + ".\n")
-    L.append("## Figures\n")
-    for f in figs:
-        L.append(f"![{f}]({f})\n")
-    return "\n".join(L)
