@@ -32,10 +32,13 @@ __all__ = [
 
 
 def _f(default, unit: str, symbol: str, doc: str, lo=None, hi=None, lo_open=False, hi_open=False,
-       choices=None):
-    """A documented field: unit, paper symbol, meaning and allowed range."""
+       choices=None, allow_inf=False, length=None):
+    """A documented field: unit, paper symbol, meaning and allowed range. ``allow_inf``: +inf
+    is a valid value (``inf`` in TOML: "no limit"); ``length``: the field is a list of
+    floats of that many entries (``(1, None)``: one or more), each in the range."""
     return field(default=default, metadata=dict(unit=unit, symbol=symbol, doc=doc, lo=lo, hi=hi,
-                                                lo_open=lo_open, hi_open=hi_open, choices=choices))
+                                                lo_open=lo_open, hi_open=hi_open, choices=choices,
+                                                allow_inf=allow_inf, length=length))
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,22 @@ class Guideway:
                               "15.4 kN s/m/m)", 0.0, None)
     modes_per_span: int = _f(3, "-", "n", "assumed modes sin(n pi x/L) per span, eq 10 "
                              "(not in the paper)", 1, 20)
+    damping_model: str = _f("mass", "-", "-", "'mass': the paper's c per unit length (modal "
+                            "damping ratio c / (2 m omega_n), falling as 1/n^2); 'modal': "
+                            "modal_damping_ratio per mode; 'rayleigh': ratios "
+                            "rayleigh_damping_ratios at rayleigh_frequencies_hz",
+                            choices=("mass", "modal", "rayleigh"))
+    modal_damping_ratio: tuple = _f((0.02,), "-", "zeta_n", "damping ratio of every mode (one "
+                                    "value) or of each mode (a list, mode 1 first), with "
+                                    "damping_model = 'modal'", 0.0, 1.0, lo_open=False,
+                                    hi_open=True, length=(1, None))
+    rayleigh_damping_ratios: tuple = _f((0.02, 0.02), "-", "zeta_a, zeta_b", "damping ratios at "
+                                        "the two rayleigh_frequencies_hz, with damping_model = "
+                                        "'rayleigh'", 0.0, 1.0, hi_open=True, length=(2, 2))
+    rayleigh_frequencies_hz: tuple = _f((6.0, 100.0), "Hz", "f_a, f_b", "the two frequencies "
+                                        "of the Rayleigh fit (mass- and stiffness-proportional "
+                                        "damping), with damping_model = 'rayleigh'", 0.0, None,
+                                        lo_open=True, length=(2, 2))
 
 
 @dataclass(frozen=True)
@@ -92,6 +111,13 @@ class Magnet:
                               1.0, lo_open=True)
     contact_gap_m: float = _f(0.001, "m", "h_min", "a gap at or below this is magnet-rail "
                               "contact and stops a run (not in the paper)", 0.0, None)
+    voltage_limit_V: float = _f(float("inf"), "V", "V_max", "coil voltage saturation |V| <= "
+                                "V_max of the magnet's power amplifier (inf: no limit; not in "
+                                "the paper)", 0.0, None, lo_open=True, allow_inf=True)
+    current_limit_A: float = _f(float("inf"), "A", "i_max", "coil current limit of the power "
+                                "amplifier (inf: no limit; the current is never negative: an "
+                                "attractive magnet cannot push)", 0.0, None, lo_open=True,
+                                allow_inf=True)
 
 
 @dataclass(frozen=True)
@@ -284,8 +310,41 @@ class Parameters:
                 "controller.gap_rate_gain = 0 (the printed law has no gap feedback)")
 
 
+def _check_list(name: str, f: dataclasses.Field, value: Any) -> None:
+    md = f.metadata
+    lo_n, hi_n = md["length"]
+    if not isinstance(value, tuple) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ParameterError(f"{name} = {value!r} has the wrong type: expected a number or a "
+                             "list of numbers")
+    if len(value) < lo_n or (hi_n is not None and len(value) > hi_n):
+        want = f"{lo_n}" if lo_n == hi_n else f"at least {lo_n}"
+        raise ParameterError(f"{name} = {list(value)!r} needs {want} value(s)")
+    for v in value:
+        _check_number(name, md, v)
+
+
+def _check_number(name: str, md, value) -> None:
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an integer too large for a float
+        finite = False
+    if not finite and not (md.get("allow_inf") and value == math.inf):
+        shown = value if isinstance(value, float) else f"{str(value)[:20]}... ({len(str(value))} digits)"
+        raise ParameterError(f"{name} = {shown} must be a finite number of float range"
+                             + (" (or inf: no limit)" if md.get("allow_inf") else ""))
+    lo, hi = md.get("lo"), md.get("hi")
+    bad = ((lo is not None and (value <= lo if md["lo_open"] else value < lo))
+           or (hi is not None and (value >= hi if md["hi_open"] else value > hi)))
+    if bad:
+        raise ParameterError(f"{name} = {value!r} is out of range: allowed {_range_text(md)}"
+                             f" ({md['unit']})")
+
+
 def _check_field(name: str, f: dataclasses.Field, value: Any) -> None:
     md = f.metadata
+    if md.get("length"):
+        return _check_list(name, f, value)
     want = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str,
                                                       "bool": bool}[f.type]
     if want is float:
@@ -300,19 +359,7 @@ def _check_field(name: str, f: dataclasses.Field, value: Any) -> None:
         raise ParameterError(f"{name} = {value!r} is not allowed: choose one of "
                              + ", ".join(repr(c) for c in md["choices"]))
     if want in (int, float):
-        try:
-            finite = math.isfinite(value)
-        except OverflowError:  # an integer too large for a float
-            finite = False
-        if not finite:
-            shown = value if isinstance(value, float) else f"{str(value)[:20]}... ({len(str(value))} digits)"
-            raise ParameterError(f"{name} = {shown} must be a finite number of float range")
-        lo, hi = md.get("lo"), md.get("hi")
-        bad = ((lo is not None and (value <= lo if md["lo_open"] else value < lo))
-               or (hi is not None and (value >= hi if md["hi_open"] else value > hi)))
-        if bad:
-            raise ParameterError(f"{name} = {value!r} is out of range: allowed {_range_text(md)}"
-                                 f" ({md['unit']})")
+        _check_number(name, md, value)
 
 
 def _check_table_path(path: str) -> None:
@@ -413,7 +460,12 @@ def from_dict(data: dict, base_dir: Path | None = None) -> Parameters:
         obj = object.__new__(cls)
         defaults = cls()
         for f in dataclasses.fields(cls):
-            object.__setattr__(obj, f.name, values.get(f.name, getattr(defaults, f.name)))
+            value = values.get(f.name, getattr(defaults, f.name))
+            if f.metadata.get("length"):      # a number or a list of numbers -> a tuple
+                value = tuple(value) if isinstance(value, list) else (
+                    (value,) if isinstance(value, (int, float)) and not isinstance(value, bool)
+                    else value)
+            object.__setattr__(obj, f.name, value)
         sections[sec_name] = obj
     return Parameters(**sections)
 
@@ -435,7 +487,9 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
-        return repr(value)
+        return "inf" if value == math.inf else repr(value)
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(float(v)) for v in value) + "]"
     out = []
     for ch in str(value):
         if ch in '"\\':
