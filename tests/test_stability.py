@@ -54,6 +54,7 @@ def divergence(moment_params):
 
 # ---- 1. margins over speed -------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_margins_at_standstill_equal_the_tune_workflow():
     """At v = 0 the margins are the tuning sheet's: the Tune workflow's margins (its own
     Z-N gains, linearised at standstill) and tune.margins on linearize(model, 0) with other
@@ -94,6 +95,7 @@ def test_rigid_guideway_without_aero_margins_do_not_depend_on_speed():
 
 # ---- 2./3. critical speeds, verified ----------------------------------------------------------
 
+@pytest.mark.slow
 def test_synthetic_crossing_is_located_and_confirmed(moment_params, divergence):
     """A large aerodynamic pitch stiffness (synthetic table, aero.scale 10): one real
     eigenvalue crosses zero (divergence, static instability). The tool locates it within
@@ -200,6 +202,7 @@ def test_lock_up_with_the_default_law_is_the_gap_closing():
 
 # ---- 4. the command ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_margins_command_writes_the_study(tmp_path, capsys):
     """``margins --speeds 0:1000:500 --aero-scale 10 --gains FILE``: margins.nc (dim
     speed_kmh, the margin variables with units; 1000 km/h on another trim branch recorded as

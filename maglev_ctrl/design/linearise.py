@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import MaglevError
 from ..physics.model import N_INPUTS, Model
+from ..physics.trim import Trim
 
 __all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "linearisation_function"]
 
@@ -48,7 +49,7 @@ class LinearPlant:
     input_names: list[str]
     output_names: list[str]
     x0: np.ndarray
-    trim: dict
+    trim: Trim
     speed_kmh: float
     at: str
     aero: bool
