@@ -32,7 +32,7 @@ def main():
         newmark_for(Model(paper())).step_fast      # build + compile (or load the cached .so)
         t_build = time.perf_counter() - t0
         t1 = time.perf_counter()
-        tuning = tune(paper(), check_speed_kmh=None, with_paper=False)
+        tuning = tune(paper(), check_speed_kmh=None, with_paper=False, positions=0)
         tuned = tuning.tuned_params()
         t_tune = time.perf_counter() - t1
         speeds = np.arange(100.0, 700.01, 5.0)

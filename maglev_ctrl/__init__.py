@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import importlib
 
-from ._version import __version__
-from .errors import (ContactError, ConvergenceError, EquilibriumError, MaglevError,
+from ._version import __version__  # noqa: F401  (public; __all__ is built below)
+from .errors import (ContactError, ConvergenceError, EquilibriumError, MaglevError,  # noqa: F401
                      ParameterError)
 
 #: public name -> (module, attribute)

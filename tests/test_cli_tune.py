@@ -29,9 +29,11 @@ def test_tune_writes_sheet_and_params(tmp_path):
     params.write_text("[guideway]\nn_spans = 2\n")
     out = tmp_path / "tune"
     r = _run("tune", "--params", str(params), "--out", str(out), "--check-speed", "200",
-             "--write-params", str(tmp_path / "tuned.toml"))
+             "--positions", "3", "--write-params", str(tmp_path / "tuned.toml"))
     assert r.returncode == 0, r.stderr
+    assert "verdict: FAILED" in r.stdout and "girder mode 4" in r.stdout
     d = json.loads((out / "zn.json").read_text())
+    assert d["verdict"] == "failed" and len(d["over_girder"]) == 2 * 4 * 3
     assert d["applicable"] and d["rule"] == "zn-pi" and d["nonlinear_check"]["passed"]
     assert d["Kp"] == pytest.approx(0.45 * d["K_cr"]) and d["Ki"] == pytest.approx(0.54 * d["K_cr"] / d["T_cr"])
     from maglev_ctrl.physics.parameters import load

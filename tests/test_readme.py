@@ -27,3 +27,4 @@ def test_readme_api_example_runs(capsys):
     assert out[0].startswith("a_v,max ") and " m/s^2, gaps " in out[0]
     assert out[1].startswith("Kp = 50: gain margins ")
     assert out[2].startswith("Z-N: K_cr 125") and "Kp 56.2" in out[2]
+    assert out[2].endswith("verdict failed")     # a fourth girder mode: physics-notes s.7

@@ -60,7 +60,7 @@ def test_margins_at_standstill_equal_the_tune_workflow():
     Z-N gains, linearised at standstill) and tune.margins on linearize(model, 0) with other
     gains, to the last digit."""
     P = paper()
-    t = tune(P, check_speed_kmh=None, with_paper=False)
+    t = tune(P, check_speed_kmh=None, with_paper=False, positions=0)
     ds = stability.margins_vs_speed(P, [0.0], gains=t.gains, progress=False)
     for k in MARGINS:
         assert float(ds[k].sel(speed_kmh=0.0)) == pytest.approx(getattr(t.margins, k), rel=1e-12)

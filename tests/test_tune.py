@@ -188,7 +188,8 @@ def test_tuned_gains_levitate(model, tuned, speed, aero):
 def test_tune_workflow_and_report(tmp_path):
     """The whole workflow writes zn.json with the required fields and the figures."""
     from maglev_ctrl.design import tuning_report
-    t = tune(paper().replace(**{"guideway.n_spans": 2}), check_speed_kmh=250.0)
+    t = tune(paper().replace(**{"guideway.n_spans": 2}), check_speed_kmh=250.0, positions=3,
+             girder_speeds_kmh=(0.0,))
     tuning_report.write(t, tmp_path)
     import json
     d = json.loads((tmp_path / "zn.json").read_text())
@@ -206,6 +207,15 @@ def test_tune_workflow_and_report(tmp_path):
     text = (tmp_path / "zn_report.md").read_text()
     assert "K_cr" in text and "not reproducible" in text and "Assumptions" in text
     assert len(d["paper_comparison"]) == 4
+    # the verdict by its stated rules: 4 modes (3 + the re-check) destabilise the girder
+    assert d["verdict"] == "failed" and "girder mode 4" in " ".join(d["verdict_reasons"])
+    assert set(d["verdict_thresholds"]) == {"ms_max", "pm_min_deg", "gm_upper_min",
+                                            "gm_lower_max", "delay_margin_min_fraction"}
+    assert [r["modes_per_span"] for r in d["modal_convergence"]] == [3, 4]
+    assert d["modal_convergence"][1]["stability_changed"] is True
+    for section in ("Verdict: **FAILED**", "## Over the girder", "## Modal convergence",
+                    "## Verdict rules"):
+        assert section in text
 
 
 def test_sweeping_the_integral_gain(plant):

@@ -20,13 +20,18 @@ def cmd_linearize(args) -> int:
     params = load_params(args)
     speed = 0.0 if args.speed is None else args.speed
     out = output_folder(args.out)
-    plant = linearize(Model(params), speed, args.at, aero=args.aero)
-    write_json(out / "linear.json", plant.to_json())
+    model = Model(params)
+    plant = linearize(model, speed, args.at, aero=args.aero)
+    data = plant.to_json(model)
+    write_json(out / "linear.json", data)
     ev = np.linalg.eigvals(plant.A)
     print(f"linearised at {speed:g} km/h ({args.at}): {plant.A.shape[0]} states, "
           f"{plant.K} inputs u_k (V), outputs e_k (A/m) and h_k (m); "
           f"{int(np.sum(ev.real > 1e-9))} open-loop eigenvalues with Re > 0 "
           f"(max {ev.real.max():.4g} 1/s)")
+    print(f"  girder modes ({params.guideway.damping_model} damping): " + ", ".join(
+        f"{g['mode']}: {g['frequency_hz']:.4g} Hz {100 * g['damping_ratio']:.3g} %"
+        for g in data["girder_modes"]))
     print(f"  wrote {out / 'linear.json'}")
     return 0
 
@@ -73,6 +78,9 @@ def _print_tuning(t, loop, out: Path) -> None:
                   f"{n.gap_max * 1e3:.2f} mm: {'passed' if n.passed else 'FAILED'}")
     else:
         print(f"  Ziegler-Nichols does not apply: {up.reason}")
+    print(f"  verdict: {t.verdict.upper().replace('_', ' ')}")
+    for r in t.verdict_reasons:
+        print(f"    - {r}")
     print(f"  wrote {out / 'zn.json'} and {out / 'zn_report.md'}")
 
 
@@ -88,8 +96,12 @@ def cmd_tune(args) -> int:
         raise ParameterError(f"--rule = {args.rule!r} does not exist: choose one of "
                              + ", ".join(RULES))
     loop = _loop(args, params)
+    if args.positions != 0 and not 2 <= args.positions <= 201:
+        raise ParameterError(f"--positions = {args.positions} is out of range: allowed 0 (no "
+                             "over-girder check) or 2 to 201")
     out = output_folder(args.out)
-    bar = tqdm(total=6, desc="tune", unit="stage", leave=False, disable=None)
+    stages = 6 + (2 * 4 if args.positions else 0)      # + over the girder: 2 models x 4 speeds
+    bar = tqdm(total=stages, desc="tune", unit="stage", leave=False, disable=None)
 
     def progress(msg):
         bar.set_postfix_str(msg)
@@ -97,7 +109,7 @@ def cmd_tune(args) -> int:
 
     t = tune(params, rule=args.rule, speed_kmh=0.0 if args.speed is None else args.speed,
              at=args.at, loop=loop, check_speed_kmh=None if args.no_check else args.check_speed,
-             check_aero=not args.check_no_aero, progress=progress)
+             check_aero=not args.check_no_aero, positions=args.positions, progress=progress)
     bar.close()
     write_tuning_sheet(t, out)
     _print_tuning(t, loop, out)
@@ -135,6 +147,10 @@ def register(sub) -> None:
                     help="speed of the nonlinear verification run, km/h (default 300)")
     tu.add_argument("--check-no-aero", action="store_true", help="verification run without aero")
     tu.add_argument("--no-check", action="store_true", help="skip the nonlinear verification run")
+    tu.add_argument("--positions", type=int, default=17,
+                    help="frozen vehicle positions x/L = 0..1 over a girder at which the tuned "
+                         "loop is checked (0, 300, 500, 700 km/h; with the model's modes per "
+                         "span and one more); 0: no over-girder check (default 17)")
     tu.add_argument("--out", default="out/tune", help="output folder")
     tu.add_argument("--write-params", help="write a parameter file with the tuned gains")
     tu.set_defaults(func=cmd_tune)

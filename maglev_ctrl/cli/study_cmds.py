@@ -146,6 +146,10 @@ def cmd_margins(args) -> int:
             True: " (confirmed by the nonlinear runs)", False: " (NOT confirmed by the runs)",
             None: " (runs inconclusive, see the report)"}[c.verification["confirmed"]]
         print(f"  {c.speed_kmh:.2f} km/h: {c.kind}, {c.failure_mode}, {c.mode}{ver}")
+    for sentence in st.self_excited:
+        print(f"  self-excited vehicle-guideway vibration: {sentence}")
+    if st.over_girder and not st.self_excited:
+        print("  over the girder: stable at every position and speed checked")
     print(f"  wrote {', '.join(str(out / f) for f in files)}")
     return 0
 

@@ -93,29 +93,45 @@ class LinearPlant:
         """Rows of C for the flux errors (the loop's outputs)."""
         return self.C[:self.K]
 
-    def to_json(self) -> dict:
-        return dict(
+    def to_json(self, model: Model | None = None) -> dict:
+        """The plant as written in ``linear.json``; with the ``model`` it was linearised
+        from, ``girder_modes``: each girder mode's frequency (Hz) and damping ratio from the
+        model's modal constants (``Model.omega_modes``, ``Model.modal_damping_ratio``)."""
+        data = dict(
             speed_kmh=self.speed_kmh, at=self.at, aero=self.aero,
             states=self.state_names, inputs=self.input_names, outputs=self.output_names,
             A=self.A.tolist(), B=self.B.tolist(), C=self.C.tolist(), D=self.D.tolist(),
             open_loop_eigenvalues=[[float(z.real), float(z.imag)] for z in np.linalg.eigvals(self.A)],
             units=dict(states="SI (m, rad, m/s, rad/s, A/m, V)", inputs="V", outputs="A/m, m"),
             info=self.info)
+        if model is not None:
+            modes = zip(model.omega_modes, model.modal_damping_ratio, strict=True)
+            data["girder_modes"] = [
+                dict(mode=n + 1, frequency_hz=float(w / (2 * math.pi)), damping_ratio=float(z))
+                for n, (w, z) in enumerate(modes)]
+        return data
 
 
-def _mode_shapes_at(model: Model, at: str) -> tuple[np.ndarray, np.ndarray]:
-    """Phi, dPhi of the window for a vehicle parked on the approach or at a midspan."""
+def _mode_shapes_at(model: Model, at) -> tuple[np.ndarray, np.ndarray]:
+    """Phi, dPhi of the window for a vehicle parked on the approach (``"approach"``: rigid
+    rail), or with its midpoint at ``x / L = at`` (a float in [0, 1]; ``"midspan"`` = 0.5) of
+    an interior span whose neighbours are girders too. The window's first span is the one
+    under the rear magnet, as in a run."""
     lay = model.layout
     K, nm = lay.n_magnets, lay.n_modes
     Phi = np.zeros((K, lay.n_girder))
     dPhi = np.zeros((K, lay.n_girder))
     if at == "approach" or model.params.guideway.model == "rigid":
         return Phi, dPhi
+    s = 0.5 if at == "midspan" else float(at)
     L = model.params.guideway.span_length_m
-    xi = L / 2 + model.offsets                      # vehicle midpoint over span midpoint
-    phi, dphi = model.mode_shapes(xi[None, :])
-    Phi[:, :nm] = np.asarray(phi).T
-    dPhi[:, :nm] = np.asarray(dphi).T
+    x = s * L + model.offsets                       # magnets, from the span's left support
+    first = math.floor(float(x.min()) / L + 1e-12)  # span under the rear magnet
+    for w in range(lay.n_window):
+        xi = x - (first + w) * L
+        phi, dphi = model.mode_shapes(xi[None, :])
+        Phi[:, w * nm:(w + 1) * nm] = np.asarray(phi).T
+        dPhi[:, w * nm:(w + 1) * nm] = np.asarray(dphi).T
     return Phi, dPhi
 
 
@@ -164,15 +180,21 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
     model : the :class:`~maglev_ctrl.model.Model`
     speed_kmh : speed (km/h); enters through the steady aerodynamic load and the
         aerodynamic stiffness dC/dalpha, and through v dPhi/dx in the gap rate
-    at : ``"approach"`` (rigid rail) or ``"midspan"`` (vehicle centred on a girder; the
-        mode shapes are frozen at that position: a quasi-static linearisation)
+    at : ``"approach"`` (rigid rail), ``"midspan"`` (vehicle centred on a girder) or a
+        position x/L in [0, 1] of the vehicle midpoint over an interior girder; over a girder
+        the mode shapes are frozen at that position (a quasi-static linearisation)
     aero : aerodynamic loads on/off (default ``aero.enabled``)
     gains : overrides of the gap-feedback gains ``gap_gain``, ``gap_rate_gain`` (part of the
         plant); the PI gains do not enter the plant
     """
-    if at not in OPERATING_POINTS:
-        raise MaglevError(f"at = {at!r}: choose one of {', '.join(OPERATING_POINTS)}",
+    position = isinstance(at, (int, float)) and not isinstance(at, bool)
+    if not position and at not in OPERATING_POINTS:
+        raise MaglevError(f"at = {at!r}: choose one of {', '.join(OPERATING_POINTS)} or a "
+                          "position x/L in [0, 1] over a girder",
                           argument="at")
+    if position and not 0.0 <= at <= 1.0:
+        raise MaglevError(f"at = {at!r} is out of range: a position x/L over a girder is in "
+                          "[0, 1]", argument="at")
     if not (0.0 <= speed_kmh <= 2000.0) or not math.isfinite(speed_kmh):
         raise MaglevError(f"speed_kmh = {speed_kmh!r} is out of range: allowed >= 0 and <= 2000 "
                           "(km/h)", argument="speed_kmh")
@@ -196,7 +218,8 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
     inputs = [f"u_{k + 1}" for k in range(K)]
     outputs = [f"e_{k + 1}" for k in range(K)] + [f"h_{k + 1}" for k in range(K)]
     sys = control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs,
-                     name=f"maglev_{at}_{speed_kmh:g}kmh".replace(".", "p").replace("-", "m"))
+                     name=f"maglev_{at if isinstance(at, str) else f'x{at:g}'}_{speed_kmh:g}kmh"
+                     .replace(".", "p").replace("-", "m"))
     P = model.params
     return LinearPlant(sys, states, inputs, outputs, x0, trim, float(speed_kmh), at, p.aero, K,
                        delay_s=P.controller.loop_delay_s, pade_order=lay.pade_order,

@@ -160,12 +160,15 @@ def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, k
     The return ratio in the negative-feedback convention is L = -G (critical point -1).
     """
     A, B, Ce = plant.A, plant.B, plant.Ce
+    omega = np.asarray(omega, dtype=float)
     Cs = loop.frequency_response(plant.K, omega, kp, ki, kd, tf)
     n = A.shape[0]
-    out = []
-    for w, C in zip(omega, Cs):
-        P = Ce @ np.linalg.solve(1j * w * np.eye(n) - A, B)
-        out.append(C @ P)
-    return np.array(out)
+    out = np.empty((len(omega), plant.K, plant.K), complex)
+    eye = np.eye(n)
+    for start in range(0, len(omega), 256):          # batched solves, bounded memory
+        w = omega[start:start + 256]
+        X = np.linalg.solve(1j * w[:, None, None] * eye[None] - A[None], B[None])
+        out[start:start + 256] = Cs[start:start + 256] @ (Ce[None] @ X)
+    return out
 
 

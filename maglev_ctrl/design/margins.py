@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .crossings import _n_unstable, gain_sweep
+from .crossings import _n_unstable
 from .linearise import LinearPlant
 from .loop import Loop, closed_loop_eigenvalues, loop_frequency_response
 
-__all__ = ["Margins", "margins"]
+__all__ = ["Margins", "margins", "gain_window"]
 
 
 @dataclass
@@ -59,9 +59,7 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
     if _n_unstable(ev) > 0:
         gm_lo = gm_hi = 1.0
     else:
-        _, windows, _ = gain_sweep(None, loop, 1e-4, 1e4, 100, eig_fun=eig_alpha)
-        win = next((w for w in windows if w[0] <= 1.0 <= w[1]), (1.0, 1.0))
-        gm_lo, gm_hi = win
+        gm_lo, gm_hi = gain_window(eig_alpha)
     if omega is None:
         omega = np.logspace(-2, 5, 3000)
     G = loop_frequency_response(plant, loop, omega, kp, ki, kd, tf)
@@ -87,6 +85,56 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
     ms = float(np.max(np.linalg.svd(S, compute_uv=False)[:, 0]))
     return Margins(float(gm_lo), float(gm_hi), float(pm), float(dm), ms, max_re,
                    _distinct(cross), omega, loci)
+
+
+def gain_window(eig_alpha, lo: float = 1e-4, hi: float = 1e4, per_decade: int = 100) -> tuple:
+    """The factors (a_lo, a_hi) around 1 between which the loop ``eig_alpha(a)`` (closed-loop
+    eigenvalues with the controller times ``a``) stays stable: stepped outward from 1 on a
+    log grid of ``per_decade`` points per decade until the number of unstable eigenvalues
+    changes, then bisected and refined to the axis crossing of the eigenvalue that crosses
+    (as in :func:`~maglev_ctrl.design.crossings.gain_sweep`); ``lo`` / ``hi`` when the loop
+    stays stable that far. Only the neighbourhood of 1 is computed."""
+    step = 10.0 ** (1.0 / per_decade)
+    bounds = []
+    for direction, limit in ((1.0 / step, lo), (step, hi)):
+        a, inside = 1.0, 1.0
+        while True:
+            a = max(a * direction, limit) if direction < 1 else min(a * direction, limit)
+            if _n_unstable(eig_alpha(a)) > 0:
+                bounds.append(_refine(eig_alpha, inside, a))
+                break
+            inside = a
+            if a == limit:
+                bounds.append(limit)
+                break
+    return bounds[0], bounds[1]
+
+
+def _refine(eig_alpha, stable: float, unstable: float) -> float:
+    """The factor between ``stable`` and ``unstable`` where an eigenvalue crosses the axis:
+    bisection on the unstable count, then the root of the crossing eigenvalue's real part."""
+    from scipy.optimize import brentq
+
+    a, b = stable, unstable
+    for _ in range(60):                 # bracket the first crossing to 1e-4 ...
+        mid = math.sqrt(a * b)
+        if _n_unstable(eig_alpha(mid)) == 0:
+            a = mid
+        else:
+            b = mid
+        if max(a, b) / min(a, b) - 1 < 1e-4:
+            break
+
+    def re_top(x):
+        return float(np.max(eig_alpha(x).real))
+
+    lo_, hi_ = sorted((a, b))           # ... then the root of the crossing eigenvalue
+    if re_top(lo_) * re_top(hi_) < 0:
+        return float(brentq(re_top, lo_, hi_, xtol=1e-14 * hi_, rtol=1e-13, maxiter=200))
+    while max(a, b) / min(a, b) - 1 >= 1e-10:   # no sign change of one real part: bisect on
+        mid = math.sqrt(a * b)                  # the count to the end
+        a, b = (mid, b) if _n_unstable(eig_alpha(mid)) == 0 else (a, mid)
+    return float(math.sqrt(a * b))
 
 
 def _distinct(values, rel: float = 1e-6) -> list[float]:

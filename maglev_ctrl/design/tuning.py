@@ -7,6 +7,7 @@ it). :func:`paper_comparison` reproduces what the paper's own equations give for
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -20,6 +21,8 @@ from .crossings import RULES, UltimatePoint, apply_rule, ultimate_point
 from .linearise import LinearPlant, linearize
 from .loop import Loop, close_loop, closed_loop_eigenvalues
 from .margins import Margins, margins
+from .over_girder import DESIGN_SPEEDS_KMH, GirderPoint, modal_convergence, with_more_modes
+from .verdict import girder_failures, judge, margin_shortfalls
 
 __all__ = ["Tuning", "tune", "paper_comparison", "step_responses", "nonlinear_check",
            "margins_elsewhere", "assumptions", "NonlinearCheck"]
@@ -39,6 +42,13 @@ class Tuning:
     paper: list = field(default_factory=list)
     responses: dict | None = None
     other_points: list = field(default_factory=list)
+    over_girder: list[GirderPoint] = field(default_factory=list)  #: with n and n + 1 modes
+    verdict: str = "failed"                  #: passed | passed_with_warnings | failed
+    verdict_reasons: list = field(default_factory=list)
+
+    def modal_convergence(self) -> list[dict]:
+        """:func:`~maglev_ctrl.design.over_girder.modal_convergence` of the over-girder check."""
+        return modal_convergence(self.over_girder)
 
     def tuned_params(self) -> prm.Parameters:
         """The parameters with the tuned gains (for ``--write-params``)."""
@@ -74,6 +84,10 @@ class Tuning:
             margins_other_operating_points=self.other_points,
             nonlinear_check=None if self.nonlinear is None else self.nonlinear.to_json(),
             paper_comparison=self.paper,
+            over_girder=[p.to_json() for p in self.over_girder],
+            modal_convergence=self.modal_convergence(),
+            verdict=self.verdict, verdict_reasons=self.verdict_reasons,
+            verdict_thresholds=dataclasses.asdict(self.params.verdict),
             assumptions=assumptions(self.params, self.plant),
         )
 
@@ -129,9 +143,12 @@ def step_responses(plant: LinearPlant, loop: Loop, gains: dict, tf: float, t_end
 def tune(params: prm.Parameters, *, rule: str = "zn-pi", speed_kmh: float = 0.0,
          at: str = "approach", loop: Loop | None = None, check_speed_kmh: float | None = 300.0,
          check_aero: bool = True, window_containing: float | None = None,
-         with_paper: bool = True, progress=None) -> Tuning:
+         with_paper: bool = True, positions: int = 17,
+         girder_speeds_kmh=DESIGN_SPEEDS_KMH, progress=None) -> Tuning:
     """The whole tuning workflow (see module docstring); ``check_speed_kmh=None`` skips the
-    nonlinear run."""
+    nonlinear run. The tuned loop is checked at ``positions`` frozen positions over a girder
+    at each of ``girder_speeds_kmh``, with the model's modes per span and with one more
+    (``positions=0``: not checked), and judged by :mod:`~maglev_ctrl.design.verdict`."""
     if rule not in RULES:
         raise MaglevError(f"rule = {rule!r} does not exist: choose one of {', '.join(RULES)}",
                           argument="rule")
@@ -142,28 +159,64 @@ def tune(params: prm.Parameters, *, rule: str = "zn-pi", speed_kmh: float = 0.0,
     plant = linearize(model, speed_kmh, at)
     step("sweeping the proportional gain")
     up = ultimate_point(plant, loop, window_containing=window_containing)
-    tf = params.controller.derivative_filter_s
-    gains = mg = eigs = nl = resp = None
+    tuning = Tuning(params, plant, loop, up, rule, None, None, None, None)
     if up.applicable:
-        gains = apply_rule(rule, up.K_cr, up.T_cr)
-        eigs = closed_loop_eigenvalues(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
-        step("margins")
-        mg = margins(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
-        resp = step_responses(plant, loop, gains, tf)
-        step("margins at other operating points")
-        others = margins_elsewhere(model, loop, gains, tf, plant)
-        if check_speed_kmh is not None:
-            step(f"nonlinear check at {check_speed_kmh:g} km/h")
-            # a PID's derivative filter is a state of the nonlinear model only when kd > 0
-            check_model = (model if not gains["kd"] or model.layout.derivative
-                           else Model(params.replace(**{"controller.kd": gains["kd"]})))
-            nl = nonlinear_check(check_model, gains, check_speed_kmh, check_aero)
-    tuning = Tuning(params, plant, loop, up, rule, gains, mg, eigs, nl, responses=resp,
-                    other_points=others if up.applicable else [])
+        _verify(tuning, model, check_speed_kmh, check_aero, positions, girder_speeds_kmh, step)
     if with_paper:
         step("the paper's equations side by side")
         tuning.paper = paper_comparison(params, tuning)
+    tuning.verdict, tuning.verdict_reasons = _judge(tuning)
     return tuning
+
+
+def _verify(t: Tuning, model: Model, check_speed_kmh, check_aero, positions, girder_speeds,
+            step) -> None:
+    """Gains from the rule, then every check of the tuned loop, into ``t``."""
+    params, plant, loop, up = t.params, t.plant, t.loop, t.ultimate
+    tf = params.controller.derivative_filter_s
+    t.gains = gains = apply_rule(t.rule, up.K_cr, up.T_cr)
+    t.closed_loop_eigs = closed_loop_eigenvalues(plant, loop, gains["kp"], gains["ki"],
+                                                 gains["kd"], tf)
+    step("margins")
+    t.margins = margins(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
+    t.responses = step_responses(plant, loop, gains, tf)
+    step("margins at other operating points")
+    t.other_points = margins_elsewhere(model, loop, gains, tf, plant)
+    if positions:
+        t.over_girder = with_more_modes(model, gains, speeds_kmh=girder_speeds,
+                                        positions=positions, loop=loop, progress=step)
+    if check_speed_kmh is not None:
+        step(f"nonlinear check at {check_speed_kmh:g} km/h")
+        # a PID's derivative filter is a state of the nonlinear model only when kd > 0
+        check_model = (model if not gains["kd"] or model.layout.derivative
+                       else Model(params.replace(**{"controller.kd": gains["kd"]})))
+        t.nonlinear = nonlinear_check(check_model, gains, check_speed_kmh, check_aero)
+
+
+def _judge(t: Tuning) -> tuple[str, list[str]]:
+    """The verdict by the rules of :mod:`~maglev_ctrl.design.verdict`."""
+    if not t.ultimate.applicable:
+        return "failed", ["Ziegler-Nichols does not apply: " + t.ultimate.reason]
+    failures = []
+    if t.margins.max_real_eig >= 0:
+        failures.append(f"the tuned loop is unstable at the tuning point (max Re "
+                        f"{t.margins.max_real_eig:+.3g} 1/s)")
+    failures += [f"unstable at {r['speed_kmh']:g} km/h, {r['at']} (max Re "
+                 f"{r['max_real_eig']:+.3g} 1/s)" for r in t.other_points
+                 if "error" not in r and r["max_real_eig"] >= 0]
+    failures += girder_failures(t.over_girder)
+    if t.nonlinear is not None and not t.nonlinear.passed:
+        failures.append(f"the nonlinear check at {t.nonlinear.speed_kmh:g} km/h failed ("
+                        f"{t.nonlinear.message or 'a gap left its bounds'})")
+    where = f"the tuning point ({t.plant.speed_kmh:g} km/h, {t.plant.at})"
+    rows = [(where, t.margins.to_json())]
+    rows += [(f"{r['speed_kmh']:g} km/h, {r['at']}", r) for r in t.other_points
+             if "error" not in r and r["max_real_eig"] < 0]
+    rows += [(f"x/L = {p.position:.3g} over the girder at {p.speed_kmh:g} km/h "
+              f"({p.modes_per_span} modes per span)", p.to_json())
+             for p in t.over_girder if p.stable]
+    shortfalls = margin_shortfalls(rows, t.params.verdict, t.params.controller.loop_delay_s)
+    return judge(failures, shortfalls)
 
 
 OTHER_POINTS = ((0.0, "approach", False), (0.0, "midspan", False), (300.0, "approach", True),

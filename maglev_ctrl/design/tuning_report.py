@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from ..files import atomic_folder, json_clean
-from ..render import closing_sections, fmt, pyplot, save_figure
+from ..render import closing_sections, fmt, md_table, pyplot, save_figure
 from .crossings import RULES
 from .tuning import Tuning
 
-__all__ = ["write", "report_markdown"]
+__all__ = ["write", "report_markdown", "over_girder_table", "modal_convergence_table"]
 
 
 def _figures(t: Tuning, folder: Path) -> list[str]:
@@ -128,10 +128,8 @@ def report_markdown(t: Tuning, figures: list[str], figure_folder: str = "") -> s
     d = t.to_json()
     L = []
     L.append("# Ziegler-Nichols tuning sheet: EMS maglev levitation loop\n")
-    verdict = ("**PASSED**" if (t.gains and d["closed_loop_max_real_eig"] < 0
-                                and (t.nonlinear is None or t.nonlinear.passed))
-               else "**NOT PASSED**")
-    L.append(f"Verdict: {verdict}. Rule: `{t.rule}`.\n")
+    L.append(f"Verdict: **{VERDICT_TEXT[t.verdict]}**. Rule: `{t.rule}`.\n")
+    L += [f"* {r}" for r in t.verdict_reasons] + [""]
     L.append("## Plant and operating point\n")
     L.append(f"* Vehicle: {t.params.vehicle.n_magnets} magnets, car length "
              f"{t.params.vehicle.length_m:g} m, weight {t.plant.weight_N / 1e3:.1f} kN; "
@@ -147,10 +145,86 @@ def report_markdown(t: Tuning, figures: list[str], figure_folder: str = "") -> s
     L += _rule_and_gains(t)
     L += _margins(t)
     L += _other_points(t)
+    L += _over_girder(t)
+    L += _modal_convergence(t)
     L += _nonlinear(t)
     L += _paper_side_by_side(t)
+    L += _verdict_rules(t)
     L += closing_sections(d["assumptions"], figures, figure_folder)
     return "\n".join(L)
+
+
+VERDICT_TEXT = {"passed": "PASSED", "passed_with_warnings": "PASSED with warnings",
+                "failed": "FAILED"}
+
+
+def _over_girder(t) -> list[str]:
+    if not t.over_girder:
+        return []
+    return ["## Over the girder\n"] + over_girder_table(t.over_girder)
+
+
+def over_girder_table(points) -> list[str]:
+    """Per modes-per-span count and speed: the frozen positions over a girder (Markdown)."""
+    L = [
+         "The tuned loop with the vehicle frozen at positions x/L = 0 ... 1 along an interior "
+         "span (steady aerodynamic load of each speed). Max Re is over the closed-loop modes "
+         "coupled to the vehicle (a girder no magnet is on only decays); the margins are the "
+         "thinnest over the stable positions. Every point is in the JSON output (`over_girder`).\n"]
+    rows = []
+    for (nm, v) in sorted({(p.modes_per_span, p.speed_kmh) for p in points}):
+        pts = [p for p in points if p.modes_per_span == nm and p.speed_kmh == v
+               and not p.error]
+        w = max(pts, key=lambda p: p.max_real_eig)
+        st = [p for p in pts if p.stable]
+        mode = (f"{w.mode.frequency_hz:.1f} Hz, zeta {w.mode.damping_ratio:+.2%}"
+                + (f" (girder mode {w.girder_mode})" if w.girder_mode else ""))
+        rows.append([nm, f"{v:g}", f"{len(st)} / {len(pts)}", f"{w.max_real_eig:+.3g}",
+                     f"{w.position:.3g}", mode,
+                     fmt(min((p.gm_upper for p in st), default=None), ".3g"),
+                     fmt(max((p.gm_lower for p in st), default=None), ".3g"),
+                     fmt(min((p.pm_deg for p in st), default=None), ".3g"),
+                     fmt(min((p.delay_margin_s for p in st), default=None), ".3g", 1e3),
+                     fmt(max((p.ms for p in st), default=None), ".3g")])
+    L += md_table(["modes per span", "speed (km/h)", "stable positions", "max Re (1/s)",
+                   "at x/L", "least damped coupled mode", "gm upper (min)", "gm lower (max)",
+                   "PM (deg, min)", "DM (ms, min)", "Ms (max)"], rows)
+    return L + [""]
+
+
+def _modal_convergence(t) -> list[str]:
+    rows = t.modal_convergence()
+    if len(rows) < 2:
+        return []
+    return ["## Modal convergence\n"] + modal_convergence_table(rows)
+
+
+def modal_convergence_table(rows) -> list[str]:
+    """The modal-convergence rows (:func:`~maglev_ctrl.design.over_girder.modal_convergence`)
+    as Markdown."""
+    L = ["The over-girder check repeated with one more girder mode per span: a verdict that "
+         "changes with the next mode rests on the modal truncation.\n"]
+    L += md_table(["modes per span", "unstable points", "max Re (1/s)", "PM min (deg)",
+                   "Ms max", "stability changed"],
+                  [[r["modes_per_span"], f"{r['unstable']} / {r['points']}",
+                    f"{r['max_real_eig']:+.3g}", fmt(r["pm_deg_min"], ".3g"),
+                    fmt(r["ms_max"], ".3g"),
+                    "-" if "stability_changed" not in r else
+                    ("**yes**" if r["stability_changed"] else "no")] for r in rows])
+    return L + [""]
+
+
+def _verdict_rules(t) -> list[str]:
+    v = t.params.verdict
+    return ["## Verdict rules\n",
+            "* **FAILED**: Ziegler-Nichols does not apply, or the tuned loop is unstable at the "
+            "tuning point, at another operating point, at a frozen position over a girder (with "
+            "the model's modes per span or one more), or the nonlinear check fails.",
+            f"* **PASSED with warnings**: stable everywhere, but somewhere Ms > {v.ms_max:g}, "
+            f"PM < {v.pm_min_deg:g} deg, upper gain margin < {v.gm_upper_min:g}, lower gain "
+            f"margin > {v.gm_lower_max:g} or delay margin < {v.delay_margin_min_fraction:g} x "
+            "the loop delay (the thresholds are `[verdict]` parameters).",
+            "* **PASSED**: neither.", ""]
 
 
 def _loop_and_critical_point(t, d) -> list[str]:

@@ -70,6 +70,21 @@ def mode_shape_function(span_length: float, n_modes: int) -> ca.Function:
     return ca.Function("mode_shapes", [xi], [phi, dphi], ["xi"], ["phi", "dphi_dx"])
 
 
+def _modal_damping(g, modal_mass: float, modal_stiffness: np.ndarray,
+                   omega: np.ndarray) -> np.ndarray:
+    """Modal damping coefficient c_n of each mode (N s/m) under ``guideway.damping_model``:
+    'mass' c L/2 (the paper's c per unit length, eq 11 times L/2); 'rayleigh' C = a M + b K,
+    c_n = a m_n + b k_n; 'modal' c_n = 2 zeta_n omega_n m_n (docs/model.md s.8)."""
+    if g.damping_model == "mass":
+        return np.full(len(omega), g.damping_Ns_m2 * g.span_length_m / 2.0)
+    if g.damping_model == "rayleigh":
+        a, b = g.rayleigh_coefficients()
+        return a * modal_mass + b * modal_stiffness
+    zeta = np.asarray(g.modal_damping_ratio, dtype=float)       # one value, or one per mode
+    zeta = np.full(len(omega), zeta[0]) if len(zeta) == 1 else zeta[:len(omega)]
+    return 2.0 * zeta * omega * modal_mass
+
+
 @dataclass(frozen=True)
 class Layout:
     """Sizes and index ranges of the model's state vectors."""
@@ -151,9 +166,10 @@ class Model:
         L = g.span_length_m
         n = np.arange(1, g.modes_per_span + 1)
         self.modal_mass = g.mass_per_length_kg_m * L / 2.0
-        self.modal_damping = g.damping_Ns_m2 * L / 2.0
         self.modal_stiffness = g.flexural_rigidity_Nm2 * (n * math.pi / L) ** 4 * L / 2.0
         self.omega_modes = np.sqrt(self.modal_stiffness / self.modal_mass)  # rad/s
+        self.modal_damping = _modal_damping(g, self.modal_mass, self.modal_stiffness,
+                                            self.omega_modes)  # N s/m, per mode
         # Pade realisation of the loop delay (a control.StateSpace, one per magnet)
         if self.layout.pade_order:
             import control
@@ -169,6 +185,12 @@ class Model:
             self.delay_ss = None
         self.mode_shapes = mode_shape_function(L, g.modes_per_span)
         self._functions: dict = {}
+
+    @property
+    def modal_damping_ratio(self) -> np.ndarray:
+        """zeta_n = c_n / (2 (m L/2) omega_n) of each girder mode (mode 1 first), from the
+        model's own modal constants."""
+        return self.modal_damping / (2.0 * self.modal_mass * self.omega_modes)
 
     def cached(self, key, build):
         """``build()`` on first use for ``key``, then the same object (CasADi Functions and

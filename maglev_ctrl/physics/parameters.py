@@ -1,8 +1,9 @@
 """Parameters as validated data: SI units, paper symbols, TOML load and dump.
 
-Every quantity the model uses lives here, in one of seven frozen sections
+Every quantity the model uses lives here, in one of eight frozen sections
 (:class:`Guideway`, :class:`Vehicle`, :class:`Magnet`, :class:`Controller`, :class:`Aero`,
-:class:`Irregularity`, :class:`Simulation`) collected in :class:`Parameters`. Each field
+:class:`Irregularity`, :class:`Simulation`, :class:`Verdict`: the tuning sheet's thresholds)
+collected in :class:`Parameters`. Each field
 carries its unit, the paper's symbol and its allowed range in ``dataclasses.field``
 metadata; :meth:`Parameters.validate` checks them all and raises
 :class:`~maglev_ctrl.errors.ParameterError` with one line naming the field, the value and the
@@ -25,7 +26,7 @@ from typing import Any
 from ..errors import ParameterError
 
 __all__ = [
-    "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation",
+    "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation", "Verdict",
     "Parameters", "paper", "load", "loads", "dumps", "PRESETS", "PAPER_ERRATA", "NOT_IN_PAPER",
     "RUN_INPUT_FIELDS", "structural_text",
 ]
@@ -73,6 +74,14 @@ class Guideway:
                                         "of the Rayleigh fit (mass- and stiffness-proportional "
                                         "damping), with damping_model = 'rayleigh'", 0.0, None,
                                         lo_open=True, length=(2, 2))
+
+    def rayleigh_coefficients(self) -> tuple[float, float]:
+        """(a, b) of C = a M + b K (1/s, s): zeta(w) = a/(2w) + b w/2 is zeta_a, zeta_b at
+        w_a, w_b = 2 pi f_a, 2 pi f_b (``rayleigh_damping_ratios``, ``rayleigh_frequencies_hz``)."""
+        (za, zb), (fa, fb) = self.rayleigh_damping_ratios, self.rayleigh_frequencies_hz
+        wa, wb = 2 * math.pi * fa, 2 * math.pi * fb
+        den = wb ** 2 - wa ** 2
+        return 2 * wa * wb * (za * wb - zb * wa) / den, 2 * (zb * wb - za * wa) / den
 
 
 @dataclass(frozen=True)
@@ -152,6 +161,13 @@ class Controller:
                              "neglects it, assumption 4)", 0.0, 0.1)
     pade_order: int = _f(3, "-", "-", "order of the Pade approximant of the loop delay (3: "
                          "K_cr within 0.01 % of order 6; order 1 misplaces it by 26 %)", 1, 8)
+    antiwindup_tracking_s: float = _f(0.005, "s", "T_t", "tracking time constant of the "
+                                      "back-calculation anti-windup of the flux-error integral "
+                                      "(z' = e + (V - V_cmd)/(K_i T_t) while the amplifier "
+                                      "limits V; between the loop delay and K_p/K_i; inf: no "
+                                      "anti-windup; used only with a finite magnet.voltage_"
+                                      "limit_V or current_limit_A)", 0.0, None, lo_open=True,
+                                      allow_inf=True)
 
 
 @dataclass(frozen=True)
@@ -218,8 +234,28 @@ class Simulation:
                              "no girder deflection in the gap); for comparison only")
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """Engineering thresholds of the tuning sheet's verdict (not in the paper).
+
+    A design stable everywhere is PASSED only when every margin meets these at every
+    operating point checked; otherwise "PASSED with warnings" names each shortfall.
+    """
+
+    ms_max: float = _f(2.0, "-", "M_s", "largest peak sensitivity max |S(jw)| accepted (6 dB)",
+                       1.0, None)
+    pm_min_deg: float = _f(30.0, "deg", "PM", "smallest phase margin accepted", 0.0, 180.0)
+    gm_upper_min: float = _f(2.0, "-", "GM", "smallest upper gain margin accepted (a factor "
+                             "on the controller)", 1.0, None)
+    gm_lower_max: float = _f(0.5, "-", "GM_l", "largest lower gain margin accepted (the "
+                             "controller may drop to this factor)", 0.0, 1.0)
+    delay_margin_min_fraction: float = _f(0.5, "-", "-", "smallest delay margin accepted, as a "
+                                          "fraction of controller.loop_delay_s", 0.0, None)
+
+
 SECTIONS = {"guideway": Guideway, "vehicle": Vehicle, "magnet": Magnet, "controller": Controller,
-            "aero": Aero, "irregularity": Irregularity, "simulation": Simulation}
+            "aero": Aero, "irregularity": Irregularity, "simulation": Simulation,
+            "verdict": Verdict}
 
 
 @dataclass(frozen=True)
@@ -233,6 +269,7 @@ class Parameters:
     aero: Aero = field(default_factory=Aero)
     irregularity: Irregularity = field(default_factory=Irregularity)
     simulation: Simulation = field(default_factory=Simulation)
+    verdict: Verdict = field(default_factory=Verdict)
 
     def __post_init__(self):
         self.validate()
@@ -308,6 +345,33 @@ class Parameters:
             raise ParameterError(
                 "simulation.paper_literal = true needs controller.gap_gain = 0 and "
                 "controller.gap_rate_gain = 0 (the printed law has no gap feedback)")
+        _check_damping(self.guideway)
+
+
+def _check_damping(g: Guideway) -> None:
+    """A 'modal' list covers every mode; Rayleigh: distinct frequencies, every mode's ratio in
+    [0, 1) (under-critical; omega_n = (n pi/L)^2 sqrt(EI/m), eq 11)."""
+    z, (fa, fb) = g.modal_damping_ratio, g.rayleigh_frequencies_hz
+    if g.damping_model == "modal" and 1 < len(z) < g.modes_per_span:
+        raise ParameterError(f"guideway.modal_damping_ratio = {list(z)!r} has {len(z)} values "
+                             f"for guideway.modes_per_span = {g.modes_per_span}: give one or "
+                             "one per mode")
+    if g.damping_model != "rayleigh":
+        return
+    if fa == fb:
+        raise ParameterError(f"guideway.rayleigh_frequencies_hz = {[fa, fb]!r}: the two "
+                             "frequencies must differ")
+    a, b = g.rayleigh_coefficients()
+    for n in range(1, g.modes_per_span + 1):
+        w = (n * math.pi / g.span_length_m) ** 2 * math.sqrt(g.flexural_rigidity_Nm2
+                                                             / g.mass_per_length_kg_m)
+        zeta = a / (2 * w) + b * w / 2
+        if not 0.0 <= zeta < 1.0:
+            raise ParameterError(
+                f"guideway.rayleigh_damping_ratios = {list(g.rayleigh_damping_ratios)!r} at "
+                f"guideway.rayleigh_frequencies_hz = {[fa, fb]!r} give mode {n} "
+                f"({w / (2 * math.pi):.4g} Hz) the damping ratio {zeta:.4g}: allowed >= 0 and "
+                "< 1 for every mode")
 
 
 def _check_list(name: str, f: dataclasses.Field, value: Any) -> None:
@@ -529,6 +593,6 @@ def structural_text(params: Parameters) -> str:
     run-time inputs (:data:`RUN_INPUT_FIELDS`) and the irregularity (it reaches the step as
     forcing) set to neutral values; a derivative gain only by whether it is there (it adds
     the filter states)."""
-    neutral = params.replace(irregularity=Irregularity(), **RUN_INPUT_FIELDS,
+    neutral = params.replace(irregularity=Irregularity(), verdict=Verdict(), **RUN_INPUT_FIELDS,
                              **{"controller.kd": 1.0 if params.controller.kd > 0 else 0.0})
     return dumps(neutral)

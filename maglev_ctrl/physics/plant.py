@@ -9,6 +9,8 @@ Sign conventions are in :mod:`~maglev_ctrl.physics.model`.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -59,6 +61,64 @@ def _controller(model, y, h, dh, u, ri):
         volt.append(C @ xd[:, k] + D * v_cmd[k])
     return e, ca.vertcat(*volt), ydot_filter, ydot_delay
 
+
+
+def has_actuator_limits(params) -> bool:
+    """Whether the model has the amplifier's limits (docs/model.md, "Actuator limits"): a
+    finite ``magnet.voltage_limit_V`` or ``magnet.current_limit_A``. With both inf the coil
+    sees the delayed command (eq 6 with an ideal amplifier) and nothing below is built."""
+    mg = params.magnet
+    return math.isfinite(mg.voltage_limit_V) or math.isfinite(mg.current_limit_A)
+
+
+def _amplifier(model, V_cmd):
+    """The amplifier's output: the delayed command saturated, ``clip(V_cmd, -V_max, V_max)``
+    (V); exactly ``+-V_max`` when saturated, ``V_cmd`` itself with ``V_max = inf``."""
+    vmax = model.params.magnet.voltage_limit_V
+    if not math.isfinite(vmax):
+        return V_cmd
+    return ca.fmin(ca.fmax(V_cmd, -vmax), vmax)
+
+
+def _chopper(model, V, gamma, h, dh, current, ri):
+    """Eq 6 through a two-quadrant chopper (V of either sign, i >= 0, optional i <= i_max):
+    the flux rate and the voltage across the coil.
+
+    ``free = (V - R0 i) / Gamma0`` is eq 6. The current cannot go negative: the rate is
+    ``max(free, -gamma / tau_c)`` with ``tau_c = dt / 2``, which differs from ``free`` only
+    when the flux would reach zero within half a step; with the one-step rule of weight
+    ``g >= 1/2`` (``y1 = y0 + dt ((1 - g) y0' + g y1')``) it keeps ``gamma >= 0`` at every
+    step exactly and holds ``gamma = 0`` while ``V`` would drive it negative (the diodes
+    block). The current limit clamps the rate the same way against ``gamma_max = i_max / h``
+    (rate ``<= gamma_max' + (gamma_max - gamma) / tau_c``), never below the rate of the most
+    negative voltage ``-V_max``. The coil voltage is ``V + Gamma0 (rate - free)``: ``V``
+    exactly unless a clamp acts (0 while the current is held at zero).
+    """
+    mg = model.params.magnet
+    free = (V - mg.coil_resistance_ohm * current) / model.Gamma0
+    rate_c = 2.0 / ri.dt_s                   # 1 / tau_c, 1/s
+    rate = ca.fmax(free, -rate_c * gamma)    # i >= 0
+    if math.isfinite(mg.current_limit_A):
+        imax = mg.current_limit_A
+        gmax = imax / h
+        hold = -imax * dh / h ** 2 + rate_c * (gmax - gamma)
+        if math.isfinite(mg.voltage_limit_V):
+            hold = ca.fmax(hold, (-mg.voltage_limit_V - mg.coil_resistance_ohm * current)
+                           / model.Gamma0)
+        rate = ca.fmin(rate, hold)
+    return rate, V + model.Gamma0 * (rate - free)
+
+
+def _integral_rate(model, e, V, V_cmd, ri):
+    """Eq 7's integral with back-calculation anti-windup: ``z' = e + (V - V_cmd) / (Ki T_t)``
+    (A/m), ``V`` the coil voltage the amplifier delivers, ``V_cmd`` the delayed command;
+    ``T_t = controller.antiwindup_tracking_s`` (inf: ``z' = e``). Zero correction when
+    ``V = V_cmd`` and when ``Ki = 0`` (no integral term to wind up)."""
+    tt = model.params.controller.antiwindup_tracking_s
+    if not math.isfinite(tt):
+        return e
+    track = (V - V_cmd) / (ca.fmax(ri.ki, 1e-9) * tt)
+    return e + ca.if_else(ri.ki > 0, track, 0)
 
 def _vehicle_forces(model, qv, vv, G, ri):
     """Right-hand side of the vehicle's heave and pitch equations (eqs 3-4 with total
@@ -122,9 +182,15 @@ def core_function(model) -> ca.Function:
     e, V, ydot_filter, ydot_delay = _controller(model, y, h, dh, u, ri)
     # flux circuit, eq 6: Gamma0 d(i/h)/dt + R0 i = V,  i = gamma h
     current = gamma * h
-    dgamma = (V - model.params.magnet.coil_resistance_ohm * current) / model.Gamma0
+    dz = e                                   # eq 7: z' = e
+    if has_actuator_limits(model.params):    # docs/model.md "Actuator limits"
+        V_cmd = V
+        dgamma, V = _chopper(model, _amplifier(model, V_cmd), gamma, h, dh, current, ri)
+        dz = _integral_rate(model, e, V, V_cmd, ri)
+    else:                                    # the ideal amplifier: V reaches the coil
+        dgamma = (V - model.params.magnet.coil_resistance_ohm * current) / model.Gamma0
     Fv = _vehicle_forces(model, qv, vv, G, ri)
-    ydot = ca.vertcat(dgamma, e, *ydot_filter, *ydot_delay)
+    ydot = ca.vertcat(dgamma, dz, *ydot_filter, *ydot_delay)
     return ca.Function("core", [qv, vv, y, w, wdot, r, rdot, u, p],
                        [Fv, ydot, G, h, V, current, e],
                        ["qv", "vv", "y", "w", "wdot", "r", "rdot", "u", "p"],
@@ -137,10 +203,11 @@ def girder_function(model, n_spans: int, n_loads: int | None = None) -> ca.Funct
 
     ``girder(qg, vg, G[K], Phi[K x ng], dPhi[K x ng], p) -> (Fg[ng], w[K], wdot[K])``
 
-    ``Fg`` is the right-hand side of ``(m L/2) qg'' = Fg = Phi^T G - (c L/2) qg' -
-    (EI (n pi/L)^4 L/2) qg`` (eq 11 times L/2); ``w = Phi qg`` the deflection under the
-    magnets (down positive) and ``wdot = Phi qg' + v dPhi qg`` its total rate; ``w`` and
-    ``wdot`` do not depend on ``G``.
+    ``Fg`` is the right-hand side of ``(m L/2) qg'' = Fg = Phi^T G - c_n qg' -
+    (EI (n pi/L)^4 L/2) qg`` (eq 11 times L/2; ``c_n = Model.modal_damping``, c L/2 for the
+    paper's mass-proportional damping, see ``guideway.damping_model``); ``w = Phi qg`` the
+    deflection under the magnets (down positive) and ``wdot = Phi qg' + v dPhi qg`` its
+    total rate; ``w`` and ``wdot`` do not depend on ``G``.
     ``Phi[k, j n]`` is the n-th mode shape of window span j at magnet k (zero when the
     magnet is not on that span or the span is rigid), ``dPhi`` its slope d/dx.
     """
@@ -151,7 +218,8 @@ def girder_function(model, n_spans: int, n_loads: int | None = None) -> ca.Funct
     Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
     p = ca.SX.sym("p", N_INPUTS)
     kn = ca.DM(np.tile(model.modal_stiffness, n_spans))
-    Fg = Phi.T @ G - model.modal_damping * vg - kn * qg
+    cn = ca.DM(np.tile(model.modal_damping, n_spans))
+    Fg = Phi.T @ G - cn * vg - kn * qg
     w = Phi @ qg
     wdot = Phi @ vg + RunInputs.of(p).speed_m_s * (dPhi @ qg)
     return ca.Function("girder", [qg, vg, G, Phi, dPhi, p], [Fg, w, wdot],

@@ -7,7 +7,8 @@ closed form is the modal solution (Fryba 1972; Yang, Yau and Wu 2004) of
 
     q_n'' + (c/m) q_n' + w_n^2 q_n = (2 P / (m L)) sin(W_n t),   W_n = n pi v / L,
 
-from rest, while the force is on the span (0 <= t <= L/v), then free vibration.
+from rest, while the force is on the span (0 <= t <= L/v), then free vibration (c/m is
+2 zeta_n w_n under the 'modal' and 'rayleigh' models of ``guideway.damping_model``).
 The midspan deflection is w(L/2, t) = sum_n q_n(t) sin(n pi / 2), downward positive.
 """
 
@@ -32,15 +33,26 @@ def moving_force_closed_form(guideway: Guideway, speed_kmh: float, force_N: floa
     """Modal coordinates q_n(t) (shape (len(t), n)) of span 1 under the moving force, m.
 
     Computed from the guideway parameters alone (independent of :class:`Model`):
-    w_n^2 = EI (n pi/L)^4 / m, damping c/m per unit length.
+    w_n^2 = EI (n pi/L)^4 / m; damping c/m per unit length ('mass'), else 2 zeta_n w_n with
+    zeta_n = modal_damping_ratio or a / (2 w_n) + b w_n / 2 ('rayleigh'; validated
+    under-critical, so the damped frequency w_n sqrt(1 - zeta_n^2) is real).
     """
     g = guideway
     v, L = kmh(speed_kmh), g.span_length_m
     n = np.arange(1, g.modes_per_span + 1)
     m = g.mass_per_length_kg_m * L / 2                      # modal mass of sin(n pi x/L)
-    c = np.full(len(n), g.damping_Ns_m2 * L / 2)
     k = g.flexural_rigidity_Nm2 * (n * math.pi / L) ** 4 * L / 2
     wn = np.sqrt(k / m)
+    if g.damping_model == "mass":
+        c = np.full(len(n), g.damping_Ns_m2 * L / 2)        # the paper's c per unit length
+    else:                                                   # from the modal ratios zeta_n < 1
+        if g.damping_model == "rayleigh":
+            a, b = g.rayleigh_coefficients()
+            ratios = a / (2 * wn) + b * wn / 2
+        else:
+            z = g.modal_damping_ratio
+            ratios = np.array([z[0] if len(z) == 1 else z[i] for i in range(len(n))])
+        c = 2 * m * wn * ratios
     zeta = c / (2 * m * wn)
     wd = wn * np.sqrt(1 - zeta ** 2)
     Wn = n * math.pi * v / L

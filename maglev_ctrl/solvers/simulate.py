@@ -6,6 +6,11 @@ Newmark step (:mod:`~maglev_ctrl.solvers.newmark`); a span the vehicle has left 
 freely, evaluated in closed form (:func:`~maglev_ctrl.solvers.route.free_vibration`), and a
 span it has not reached is at rest. ``integrator="idas"`` runs the reference instead
 (:mod:`~maglev_ctrl.solvers.reference`).
+
+Besides the extremes, :class:`RunSummary` reports the departure girder's maximum including
+its free vibration after the run (closed form, evaluated until no later value can exceed
+it), each mode's share of it, the ride comfort of the car body (ISO 2631-1, Sperling) and
+the actuator peaks (docs/model.md, "What a run reports").
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import MaglevError
+from ..physics.comfort import ride_comfort
 from ..physics.model import Model, VEHICLE_DOFS
 from .failure import first_failure
 from .newmark import newmark_for
@@ -28,9 +34,19 @@ from .route import Route, free_vibration
 __all__ = ["simulate", "RunResult", "RunSummary"]
 
 
+#: the departure girder's free vibration after the record: at most this many periods of mode 1
+TAIL_PERIODS_MAX = 20
+#: a magnet is saturated when |V| >= magnet.voltage_limit_V * (1 - SATURATION_RTOL)
+SATURATION_RTOL = 1e-9
+
+
 @dataclass
 class RunSummary:
-    """The numbers of one run (``summary.json``)."""
+    """The numbers of one run (``summary.json``); docs/model.md, "What a run reports".
+
+    Peaks and extremes are over what was computed (a run that stopped early included); the
+    ride-comfort figures are None for a run that stopped early (see ``status``, ``message``).
+    """
 
     speed_kmh: float                    #: vehicle speed, km/h
     aero: bool                          #: aerodynamic loads applied
@@ -38,7 +54,9 @@ class RunSummary:
     dt: float                           #: time step / output interval, s
     steps: int                          #: steps computed
     a_v_max: float                      #: max car-body |acceleration| over the magnets (eq 15), m/s^2
-    a_mid_max_departure: float          #: max |midspan acceleration| of the last span, m/s^2
+    #: max |midspan acceleration| of the last span, m/s^2, over the run and (completed runs)
+    #: the span's free vibration after the vehicle has left it
+    a_mid_max_departure: float
     gap_min: float                      #: smallest gap of any magnet, m
     gap_max: float                      #: largest gap of any magnet, m
     newton_iterations_max: int | None   #: most Newton iterations in a step (Newmark only)
@@ -46,6 +64,26 @@ class RunSummary:
     status: str                         #: "ok" or the error's class name
     message: str                        #: the error's message ("" when ok)
     wall_time_s: float = math.nan       #: wall time of the run, s
+    #: time of ``a_mid_max_departure``, s since the start (after the record's end when the
+    #: peak is in the free vibration after the vehicle has left)
+    t_a_mid_max: float = math.nan
+    #: max |midspan acceleration| of each mode of the last span alone (a_n sin(n pi/2)),
+    #: m/s^2, mode 1 first (0 for even modes), over the same record as a_mid_max_departure
+    a_mid_max_departure_modes: list = dataclasses.field(default_factory=list)
+    #: the mode n with the largest of ``a_mid_max_departure_modes`` (None: no girder modes)
+    a_mid_dominant_mode: int | None = None
+    #: ISO 2631-1 W_k weighted rms of the car-body acceleration at its centre (u_v''), m/s^2
+    iso2631_awz_rms_m_s2: float | None = None
+    iso2631_awz_rms_front_m_s2: float | None = None   #: the same above magnet 1 (eq 15), m/s^2
+    iso2631_awz_rms_rear_m_s2: float | None = None    #: the same above magnet K (eq 15), m/s^2
+    sperling_wz: float | None = None        #: Sperling ride index Wz at the centre, -
+    sperling_wz_front: float | None = None  #: Sperling Wz above magnet 1, -
+    sperling_wz_rear: float | None = None   #: Sperling Wz above magnet K, -
+    voltage_peak_V: float = math.nan        #: max |V_k| over magnets and time, V
+    current_peak_A: float = math.nan        #: max |i_k| over magnets and time, A
+    power_peak_W: float = math.nan          #: max |V_k i_k| over magnets and time, W
+    #: fraction of the steps with any |V_k| >= magnet.voltage_limit_V (1 - 1e-9), -
+    saturated_fraction: float = math.nan
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -180,22 +218,44 @@ def _run_newmark(model: Model, route: Route, p, eq) -> dict:
                 error=failure)
 
 
-
 def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
-    P = model.params
-    K, N = model.layout.n_magnets, P.guideway.n_spans
+    """The run's Dataset and :class:`RunSummary` from an integrator's trajectory dict."""
+    ds = _dataset(model, p, traj, integrator)
+    error = traj["error"]
+    h = ds["gap"].values
+    a_body = ds["body_accel_at_magnet"].values
+    summary = RunSummary(
+        speed_kmh=float(p.speed_kmh), aero=p.aero, integrator=integrator, dt=float(p.dt_s),
+        steps=int(ds.sizes["time"] - 1),
+        a_v_max=float(np.max(np.abs(a_body))) if a_body.size else float("nan"),
+        a_mid_max_departure=float("nan"),
+        gap_min=float(np.min(h)), gap_max=float(np.max(h)),
+        newton_iterations_max=int(np.max(traj["diag"][0])) if integrator == "newmark" else None,
+        unbalanced_max=float(np.max(traj["diag"][1])) if integrator == "newmark" else None,
+        status="ok" if error is None else type(error).__name__,
+        message="" if error is None else str(error),
+    )
+    completed = error is None
+    fields = {**_departure(model, traj, ds, float(p.dt_s), completed),
+              **_comfort(ds, float(p.dt_s), completed),
+              **_actuator(ds["voltage"].values, ds["current"].values,
+                          model.params.magnet.voltage_limit_V)}
+    return ds, dataclasses.replace(summary, **fields), error
+
+
+def _dataset(model: Model, p, traj: dict, integrator: str) -> xr.Dataset:
+    """The named time series of a run (``timeseries.nc``), units in the attributes."""
+    K, N = model.layout.n_magnets, model.params.guideway.n_spans
     nm = model.layout.n_modes
     out = traj["out"]
     G, h, V, i = out[:K], out[K:2 * K], out[2 * K:3 * K], out[3 * K:]
     av = traj["av"]
     a_body = av[2][None, :] + model.offsets[:, None] * av[3][None, :]    # eq 15
-    mid = np.sin(np.arange(1, nm + 1) * math.pi / 2)                      # mode shapes at L/2
+    mid = _midspan_shapes(nm)
     gq, ga = traj["girder"][0], traj["girder"][2]
     w_mid = np.einsum("jnt,n->jt", gq, mid)
     a_mid = np.einsum("jnt,n->jt", ga, mid)
     time = traj["time"]
-    mag = np.arange(1, K + 1)
-    spans = np.arange(1, N + 1)
     dims_m, dims_s = ("time", "magnet"), ("time", "span")
     data = {
         "gap": (dims_m, h.T, dict(units="m", long_name="levitation gap h_k")),
@@ -215,25 +275,118 @@ def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
         data[f"{name}_acc"] = (("time",), av[k], dict(units=units[name] + "/s^2", long_name=f"acceleration of {name}"))
     ds = xr.Dataset(data, coords=dict(
         time=("time", time, dict(units="s", long_name="time since the trimmed start")),
-        magnet=("magnet", mag, dict(long_name="magnet number, front first")),
-        span=("span", spans, dict(long_name="span number")),
+        magnet=("magnet", np.arange(1, K + 1), dict(long_name="magnet number, front first")),
+        span=("span", np.arange(1, N + 1), dict(long_name="span number")),
         magnet_offset=("magnet", model.offsets, dict(units="m", long_name="d_k, ahead of the frame midpoint"))))
     error = traj["error"]
-    speed_kmh = float(p.speed_kmh)
-    ds.attrs.update(speed_kmh=speed_kmh, aero=int(p.aero_on), integrator=integrator, dt_s=float(p.dt_s),
-                    kp=float(p.kp), ki=float(p.ki), gap_gain=float(p.gap_gain),
-                    gap_rate_gain=float(p.gap_rate_gain),
+    ds.attrs.update(speed_kmh=float(p.speed_kmh), aero=int(p.aero_on), integrator=integrator,
+                    dt_s=float(p.dt_s), kp=float(p.kp), ki=float(p.ki),
+                    gap_gain=float(p.gap_gain), gap_rate_gain=float(p.gap_rate_gain),
                     status="ok" if error is None else type(error).__name__,
                     message="" if error is None else str(error))
-    summary = RunSummary(
-        speed_kmh=speed_kmh, aero=p.aero, integrator=integrator, dt=float(p.dt_s),
-        steps=int(len(time) - 1),
-        a_v_max=float(np.max(np.abs(a_body))) if a_body.size else float("nan"),
-        a_mid_max_departure=float(np.max(np.abs(a_mid[N - 1]))) if a_mid.size else float("nan"),
-        gap_min=float(np.min(h)), gap_max=float(np.max(h)),
-        newton_iterations_max=int(np.max(traj["diag"][0])) if integrator == "newmark" else None,
-        unbalanced_max=float(np.max(traj["diag"][1])) if integrator == "newmark" else None,
-        status="ok" if error is None else type(error).__name__,
-        message="" if error is None else str(error),
-    )
-    return ds, summary, error
+    return ds
+
+
+def _midspan_shapes(n_modes: int) -> np.ndarray:
+    """sin(n pi / 2), n = 1..n_modes: the mode shapes at midspan (eq 10; 0 for even n)."""
+    return np.sin(np.arange(1, n_modes + 1) * math.pi / 2)
+
+
+# ---- what a run reports (docs/model.md, "What a run reports") -------------------------------
+
+def _departure(model: Model, traj: dict, ds: xr.Dataset, dt: float, completed: bool) -> dict:
+    """Max |midspan acceleration| of the last span, its time, and each mode's own maximum.
+
+    Over the computed record and, for a completed run on modal spans, the span's free
+    vibration after the record ends (:func:`_free_tail`): the run stops when the rear magnet
+    leaves the last span (plus ``simulation.departure_m``), so the span's peak may come later.
+    Midspan acceleration ``sum_n a_n sin(n pi / 2)`` (eq 10), m/s^2, downward positive.
+    """
+    time = traj["time"]
+    a_mid = np.abs(ds["midspan_acceleration"].values[:, -1])            # (T,)
+    k = int(np.argmax(a_mid))
+    best, t_best = float(a_mid[k]), float(time[k])
+    ga = traj["girder"][2][-1]                                          # (modes, T)
+    modes = np.max(np.abs(ga * np.rint(_midspan_shapes(ga.shape[0]))[:, None]), axis=1)
+    if completed and model.params.guideway.model == "modal":
+        q_end, v_end = traj["girder"][0][-1][:, -1], traj["girder"][1][-1][:, -1]
+        tail, tau, modes = _free_tail(model, q_end, v_end, dt, best, modes)
+        if tail > best:
+            best, t_best = tail, float(time[-1]) + tau
+    return {"a_mid_max_departure": best, "t_a_mid_max": t_best,
+            "a_mid_max_departure_modes": [float(m) for m in modes],
+            "a_mid_dominant_mode": int(np.argmax(modes)) + 1 if len(modes) else None}
+
+
+def _free_tail(model: Model, q0, v0, dt: float, best: float, modes: np.ndarray):
+    """The last span's free vibration after the record: ``(max |a_mid| of the evaluated tail
+    (0 if none was needed), its delay after the record's end s, per-mode maxima including
+    ``modes``, the maxima so far)``.
+
+    From the span's modal state ``(q0, v0)`` at the record's end (for a released span this is
+    the closed form from the state at the moment the rear magnet left it), evaluated with
+    :func:`~maglev_ctrl.solvers.route.free_vibration` on the run's grid ``t_end + j dt``, one
+    period of mode 1 at a time. It stops when no later value can beat the maxima so far: the
+    modal energy ``E_n = m v^2/2 + k_n q^2/2`` does not grow (``c_n >= 0``), so every later
+    ``|a_n| = |c_n v + k_n q| / m <= sqrt(2 E_n) (sqrt(k_n) + c_n / sqrt(m)) / m``; the sum of
+    these bounds (times ``|sin(n pi/2)|``) must be below ``best`` and each mode's bound below
+    that mode's maximum. At most :data:`TAIL_PERIODS_MAX` periods of mode 1 (undamped spans).
+    """
+    m, k = model.modal_mass, np.asarray(model.modal_stiffness, float)
+    c = np.broadcast_to(np.asarray(model.modal_damping, float), k.shape)
+    mid = _midspan_shapes(k.size)
+    sign = np.rint(mid)                     # exactly 0, +-1: a mode alone (even modes: 0)
+    coef = np.abs(sign) * math.sqrt(2.0) * (np.sqrt(k) + c / math.sqrt(m)) / m
+    period = 2 * math.pi / math.sqrt(k[0] / m)
+    chunk = max(1, math.ceil(period / dt))
+    n_max = math.ceil(TAIL_PERIODS_MAX * period / dt)
+    tail, tau_best, modes = 0.0, 0.0, np.array(modes, float)
+    q, v, j = np.asarray(q0, float), np.asarray(v0, float), 0
+    while j < n_max:
+        bound = coef * np.sqrt(0.5 * m * v ** 2 + 0.5 * k * q ** 2)
+        if bound.sum() <= max(best, tail) and np.all(bound <= modes):
+            break
+        jj = np.arange(j + 1, min(j + chunk, n_max) + 1)
+        qs, vs, acc = free_vibration(q0, v0, (jj * dt)[:, None], m, c, k)
+        total = np.abs(acc @ mid)           # as the dataset's midspan_acceleration
+        i = int(np.argmax(total))
+        if total[i] > tail:
+            tail, tau_best = float(total[i]), float(jj[i] * dt)
+        modes = np.maximum(modes, np.max(np.abs(acc * sign), axis=0))
+        q, v, j = qs[-1], vs[-1], int(jj[-1])
+    return tail, tau_best, modes
+
+
+def _comfort(ds: xr.Dataset, dt: float, completed: bool) -> dict:
+    """ISO 2631-1 W_k weighted rms and Sperling Wz of the car-body vertical acceleration
+    (:func:`~maglev_ctrl.physics.comfort.ride_comfort`) at the centre (``u_v_acc``) and above
+    the front and rear magnets (``body_accel_at_magnet`` of magnet 1 and K, eq 15), over the
+    whole record; None for a run that stopped early (a shorter record is not comparable:
+    the weighted rms and Wz depend on its length) or a non-finite record."""
+    series = {"": ds["u_v_acc"].values,
+              "_front": ds["body_accel_at_magnet"].values[:, 0],
+              "_rear": ds["body_accel_at_magnet"].values[:, -1]}
+    out = {}
+    for where, acc in series.items():
+        ok = completed and acc.size > 0 and bool(np.all(np.isfinite(acc)))
+        rc = ride_comfort(acc, dt) if ok else {}
+        out[f"iso2631_awz_rms{where}_m_s2"] = rc.get("iso2631_awz_rms_m_s2")
+        out[f"sperling_wz{where}"] = rc.get("sperling_wz")
+    return out
+
+
+def _actuator(voltage: np.ndarray, current: np.ndarray, limit_V: float) -> dict:
+    """Peaks of the coil voltage, current and electrical power ``|V i|`` over magnets and the
+    whole record, and the fraction of the steps (samples after t = 0) at which any magnet's
+    ``|V| >= limit_V (1 - SATURATION_RTOL)`` (0 for an infinite limit; NaN with no step).
+    ``voltage``, ``current``: (time, magnet) in V and A."""
+    V, i = np.abs(np.asarray(voltage, float)), np.abs(np.asarray(current, float))
+    steps = V[1:]
+    if steps.shape[0] == 0:
+        frac = float("nan")
+    elif not math.isfinite(limit_V):
+        frac = 0.0
+    else:
+        frac = float(np.mean(np.any(steps >= limit_V * (1 - SATURATION_RTOL), axis=1)))
+    return {"voltage_peak_V": float(np.max(V)), "current_peak_A": float(np.max(i)),
+            "power_peak_W": float(np.max(V * i)), "saturated_fraction": frac}

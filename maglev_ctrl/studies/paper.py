@@ -286,10 +286,79 @@ def _irregularity_data(model, params: prm.Parameters) -> dict:
                 psd_eq14=irr.psd(om[band], ir))
 
 
+def excitation_speeds(params: prm.Parameters, lo_kmh: float, hi_kmh: float,
+                      harmonics: int = 4) -> list[dict]:
+    """The speeds (km/h) at which a moving-load excitation meets a girder mode, in
+    ``[lo_kmh, hi_kmh]``: magnet passing ``k v / d = f_n`` (``d``: magnet spacing) and span
+    passing ``k v / L = f_n`` for k = 1 ... ``harmonics``, for the odd modes (the even ones
+    have a node at midspan, where Fig. 7 measures)."""
+    from ..design.over_girder import girder_modes
+    from ..physics.model import Model
+
+    d, L = params.vehicle.magnet_spacing_m, params.guideway.span_length_m
+    out = []
+    for n, f, _ in girder_modes(Model(params)):
+        if n % 2 == 0:
+            continue
+        for k in range(1, harmonics + 1):
+            for kind, length, formula in (("magnet passing", d, "k v/d = f_n"),
+                                          ("span passing", L, "k v/L = f_n")):
+                v = 3.6 * f * length / k
+                if lo_kmh <= v <= hi_kmh:
+                    out.append(dict(mode=n, frequency_hz=f, k=k, kind=kind, speed_kmh=v,
+                                    formula=formula.replace("k", str(k), 1).replace("_n", f"_{n}")))
+    return sorted(out, key=lambda e: e["speed_kmh"])
+
+
+def fig7_peaks(ds: xr.Dataset, params: prm.Parameters, aero: str = "off") -> list[dict]:
+    """Fig. 7's peaks (local maxima of the departure girder's a_max over speed, ``aero``
+    off by default, seed mean) with the mode that dominates each (the run's modal
+    decomposition) and the excitation of that mode nearest the peak speed (within 10 %)."""
+    da = _sel(ds, "a_mid_max_departure", aero)
+    v, y = da.speed_kmh.values, da.values
+    dom = (_sel(ds, "a_mid_dominant_mode", aero).values if "a_mid_dominant_mode" in ds
+           else np.full(len(v), np.nan))
+    exc = excitation_speeds(params, 0.0, 1e4)
+    out = []
+    for i in range(1, len(v) - 1):
+        if not (y[i] > y[i - 1] and y[i] >= y[i + 1] and np.isfinite(y[i])):
+            continue
+        n = int(dom[i]) if np.isfinite(dom[i]) else None
+        cand = [e for e in exc if e["mode"] == n and abs(e["speed_kmh"] / v[i] - 1) <= 0.1]
+        best = min(cand, key=lambda e: abs(e["speed_kmh"] - v[i]), default=None)
+        out.append(dict(speed_kmh=float(v[i]), a_max=float(y[i]), dominant_mode=n,
+                        excitation=best))
+    return out
+
+
+def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, *, quick: bool, workers,
+                scheduler, progress) -> dict:
+    """The claims re-checked with one more girder mode per span: the sweep again on a coarser
+    grid (every 100 km/h with ``quick``, else every 50 km/h), aero on and off, into
+    ``out/modal_check``; returns each claim's verdict with n and n + 1 modes and whether it
+    changed."""
+    from .sweep import run_sweep
+
+    n = params.guideway.modes_per_span
+    more = params.replace(**{"guideway.modes_per_span": n + 1})
+    speeds = np.arange(100.0, 700.01, 100.0 if quick else 50.0)
+    ds_more = run_sweep(more, speeds, aero=("on", "off"), out=out / "modal_check",
+                        workers=workers, scheduler=scheduler, progress=progress)
+    h0 = params.magnet.nominal_gap_m
+    base = {v["claim"]: v for v in claim_verdicts(ds.sel(speed_kmh=speeds), h0)}
+    rows = []
+    for v in claim_verdicts(ds_more, h0):
+        b = base[v["claim"]]
+        rows.append(dict(claim=v["claim"], holds_n=b["holds"], holds_n_plus_1=v["holds"],
+                         changed=b["holds"] != v["holds"], evidence_n_plus_1=v["evidence"]))
+    return dict(modes_per_span=[n, n + 1], speeds_kmh=speeds.tolist(), claims=rows)
+
+
 def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict]) -> dict:
     """Everything the figures draw (see :func:`~maglev_ctrl.studies.paper_report.write_figures`):
     Fig. 5's profile and PSD, the curves of Figs. 6-7 (speed km/h, m/s^2), the first
-    resonance speed f1 L (km/h), the aero-on / aero-off ratios and the table variants."""
+    computed excitation speeds of the girder modes (:func:`excitation_speeds`), the aero-on /
+    aero-off ratios and the table variants."""
     from ..physics.model import Model
 
     def curve(da: xr.DataArray) -> tuple:
@@ -300,7 +369,8 @@ def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict]) -> di
     curves = {var: {aero: curve(_sel(ds, var, aero)) for aero in ("off", "on")} for var in responses}
     ratios = {var: curve(_aero_ratio(ds, var)) for var in responses}
     return dict(irregularity=_irregularity_data(model, params), curves=curves, ratios=ratios,
-                resonance_kmh=params.guideway.span_length_m * 3.6 * model.omega_modes[0] / (2 * np.pi),
+                excitations=[e for e in excitation_speeds(params, 100.0, 700.0)
+                             if e["kind"] == "magnet passing" and e["k"] <= 3],
                 variants=[(s["variant"], s["speeds_kmh"], s["ratios"]) for s in sens])
 
 
@@ -327,6 +397,8 @@ def _tune(params: prm.Parameters, out: Path, quick: bool):
     from ..design import tuning_report
 
     tuning = zn_tuning.tune(params, rule="zn-pi", speed_kmh=0.0, at="approach",
+                            positions=5 if quick else 9,
+                            girder_speeds_kmh=(0.0, 300.0, 700.0) if quick else (0.0, 300.0, 500.0, 700.0),
                             check_speed_kmh=None if quick else 300.0)
     if not tuning.ultimate.applicable:
         raise MaglevError("Ziegler-Nichols does not apply to these parameters: "
@@ -381,6 +453,10 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     check_speeds = [700.0] if quick else [300.0, 500.0, 700.0]
     steps = step_size_check(tuned, check_speeds, dt)
     timings["step_size_check_s"] = time.perf_counter() - t3
+    t5 = time.perf_counter()
+    modal = modal_check(tuned, ds, out, quick=quick, workers=workers, scheduler=scheduler,
+                        progress=progress)
+    timings["modal_check_s"] = time.perf_counter() - t5
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
         figs = paper_report.write_figures(_figure_data(ds, tuned, sens), tmp)
@@ -392,6 +468,7 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     write_text(out / "report.md", paper_report.report_markdown(
         params=params, tuned=tuned, tuning=tuning, speeds=ds.speed_kmh.values,
         verdicts=verdicts, bands=bands, steps=steps, sens=sens, failed=failed, figures=figs,
-        timings=timings, quick=quick, dt=dt))
-    write_json(out / "verdicts.json", dict(verdicts=verdicts, step_size=steps, timings=timings))
+        timings=timings, quick=quick, dt=dt, peaks=fig7_peaks(ds, tuned), modal=modal))
+    write_json(out / "verdicts.json", dict(verdicts=verdicts, step_size=steps, timings=timings,
+                                           modal_convergence=modal, fig7_peaks=fig7_peaks(ds, tuned)))
     return StudyResult(out, verdicts, timings, failed)

@@ -39,14 +39,20 @@ def _fig5_irregularity(d: dict, folder: Path) -> str:
     return save_figure(fig, folder, "fig5_irregularity.png")
 
 
-def _fig_vs_speed(curves: dict, resonance_kmh: float, name: str, title: str, ylabel: str,
+def _fig_vs_speed(curves: dict, excitations: list, name: str, title: str, ylabel: str,
                   folder: Path) -> str:
-    """A response against speed, aero off and on, with the first resonance speed."""
+    """A response against speed, aero off and on, with the computed speeds at which the
+    magnet-passing frequency k v / d meets a girder mode."""
     fig, ax = pyplot().subplots(figsize=(8, 4.5))
     for aero, style in (("off", "o-"), ("on", "s-")):
         speeds, values = curves[aero]
         ax.plot(speeds, values, style, ms=3, lw=1, label=f"aero {aero}")
-    ax.axvline(resonance_kmh, color="0.6", ls=":", label="first resonance speed f1 L")
+    for j, e in enumerate(excitations):
+        ax.axvline(e["speed_kmh"], color="0.6", ls=":", lw=0.8,
+                   label="k v / d = f_n (magnet passing meets girder mode n)" if j == 0 else None)
+        ax.annotate(f"{e['formula']}", (e["speed_kmh"], 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(2, -10), textcoords="offset points", fontsize=7, rotation=90,
+                    va="top", color="0.4")
     ax.set_xlabel("speed v (km/h)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -80,7 +86,7 @@ def write_figures(data: dict, folder: Path) -> list[str]:
     ``data`` (from :mod:`~maglev_ctrl.studies.paper`): ``irregularity`` (Fig. 5: ``x``,
     ``r`` m, ``supports`` m, ``seed``, ``rms`` m, ``omega`` rad/m, ``psd_sampled`` and
     ``psd_eq14`` m^2/(rad/m)), ``curves`` (var -> aero -> (speeds km/h, values m/s^2)),
-    ``resonance_kmh``, ``ratios`` (var -> (speeds km/h, aero-on / aero-off)) and
+    ``excitations``, ``ratios`` (var -> (speeds km/h, aero-on / aero-off)) and
     ``variants`` ((name, speeds km/h, a_v,max ratios) of each aerodynamic table).
     """
     names = [_fig5_irregularity(data["irregularity"], folder)]
@@ -89,7 +95,7 @@ def write_figures(data: dict, folder: Path) -> list[str]:
              "a_v,max (m/s^2)"),
             ("a_mid_max_departure", "fig7_a_mid_max.png",
              "Fig. 7: departure-girder midspan a_max vs speed", "a_max (m/s^2)")):
-        names.append(_fig_vs_speed(data["curves"][var], data["resonance_kmh"], name, title,
+        names.append(_fig_vs_speed(data["curves"][var], data["excitations"], name, title,
                                    ylabel, folder))
     names.append(_fig_aero_ratio(data["ratios"], data["variants"], folder))
     return names
@@ -183,8 +189,38 @@ def _time(timings: dict) -> list[str]:
             ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in timings.items()) + ".\n"]
 
 
+def _mechanism(peaks: list[dict]) -> list[str]:
+    """Fig. 7's peaks with the girder mode that dominates each and the excitation."""
+    L = ["### Fig. 7's peaks and their mechanism\n",
+         "Local maxima of the departure girder's a_max over speed (aero off), the girder mode "
+         "that dominates the response there (the run's modal decomposition) and the moving-load "
+         "excitation of that mode nearest the peak: magnet passing k v / d = f_n (d the magnet "
+         "spacing) or span passing k v / L = f_n.\n"]
+    if not peaks:
+        return L + ["No peak on this grid.\n"]
+    rows = [[f"{p['speed_kmh']:g}", f"{p['a_max']:.3g}", p["dominant_mode"] or "-",
+             "-" if not p["excitation"] else
+             f"{p['excitation']['kind']}: {p['excitation']['formula']} at "
+             f"{p['excitation']['speed_kmh']:.0f} km/h (f_{p['excitation']['mode']} = "
+             f"{p['excitation']['frequency_hz']:.1f} Hz)"] for p in peaks]
+    return L + md_table(["peak speed (km/h)", "a_max (m/s^2)", "dominant mode",
+                         "nearest excitation of that mode"], rows) + [""]
+
+
+def _modal_check(modal: dict) -> list[str]:
+    n, n1 = modal["modes_per_span"]
+    L = ["## Modal convergence\n",
+         f"The claims re-checked with {n1} instead of {n} girder modes per span (the sweep again "
+         f"at {', '.join(f'{v:g}' for v in modal['speeds_kmh'])} km/h, aero on and off; "
+         "`modal_check/`). A verdict that changes rests on the modal truncation.\n"]
+    rows = [[r["claim"], "yes" if r["holds_n"] else "no", "yes" if r["holds_n_plus_1"] else "no",
+             "**yes**" if r["changed"] else "no", r["evidence_n_plus_1"]] for r in modal["claims"]]
+    return L + md_table(["claim", f"holds ({n} modes)", f"holds ({n1} modes)", "changed",
+                         f"evidence with {n1} modes"], rows) + [""]
+
+
 def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, sens, failed,
-                    figures, timings, quick, dt) -> str:
+                    figures, timings, quick, dt, peaks=(), modal=None) -> str:
     """The text of ``report.md``.
 
     Parameters
@@ -201,13 +237,18 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
     timings : wall time of each stage, s (names ending in ``_s``)
     quick : the coarse grid was run
     dt : time step, s
+    peaks : Fig. 7's peaks (:func:`~maglev_ctrl.studies.paper.fig7_peaks`)
+    modal : the claims with one more girder mode (:func:`~maglev_ctrl.studies.paper.modal_check`)
     """
     L = _header(params, speeds, quick, dt)
     L += _controller(tuning, tuned)
     L += _claims(verdicts)
     L += _bands(bands)
+    L += _mechanism(list(peaks))
     L += _sensitivity(sens)
     L += _step_size(steps, dt)
+    if modal:
+        L += _modal_check(modal)
     L += _failed(failed)
     closing = closing_sections([*NOT_IN_PAPER, "errata applied to the paper's equations: see "
                                 "`docs/model.md` section 7"], figures)

@@ -19,6 +19,8 @@ import xarray as xr
 
 from ..design.crossings import UNSTABLE_TOL
 from ..design.loop import Loop
+from ..design.over_girder import modal_convergence
+from ..design.tuning_report import modal_convergence_table, over_girder_table
 from ..files import atomic_folder, write_json, write_netcdf, write_text
 from ..render import closing_sections, fmt, md_table, pyplot, save_figure
 from .stability_study import StabilityStudy
@@ -180,12 +182,15 @@ def _selected_speeds(v: np.ndarray) -> list[float]:
 def _headline(st: StabilityStudy) -> list[str]:
     lo, hi = st.search_kmh
     destab = [x for x in st.critical if x.destabilising]
+    girder = ([f"**Over the girder: self-excited vehicle-guideway vibration** (a fourth "
+               f"failure mode beside Wu et al.'s three): {st.self_excited[0]}.\n"]
+              if st.self_excited else [])
     if destab:
         first = destab[0]
         return [f"**First critical speed: {first.speed_kmh:.1f} km/h ({first.failure_mode}, "
-                f"{first.kind}, {first.mode}).** Searched {lo:g}-{hi:g} km/h.\n"]
-    return [f"**No critical speed in {lo:g}-{hi:g} km/h**: the loop stays stable and no "
-            "magnet locks up on the operating branch.\n"]
+                f"{first.kind}, {first.mode}).** Searched {lo:g}-{hi:g} km/h.\n"] + girder
+    return [f"**No critical speed in {lo:g}-{hi:g} km/h** on the {st.at}: the loop stays "
+            "stable and no magnet locks up on the operating branch.\n"] + girder
 
 
 def _operating_points(st: StabilityStudy) -> list[str]:
@@ -343,8 +348,26 @@ def report_markdown(st: StabilityStudy, figures: list[str]) -> str:
     L += _critical_section(st) + _verification_section(st)
     if st.map is not None:
         L += _map_section(st.map)
+    L += _girder_section(st)
     L += closing_sections(assumptions(st), figures)
     return "\n".join(L)
+
+
+def _girder_section(st: StabilityStudy) -> list[str]:
+    """The vehicle frozen over a girder at standstill and crawling speeds, with the model's
+    modes per span and one more (``over_girder.json``)."""
+    if not st.over_girder:
+        return []
+    L = ["## Over the girder: the self-excited case\n",
+         "Wu et al.'s failure modes are found on the rigid approach above. Over a flexible "
+         "girder the levitation loop couples with the girder's modes; at standstill and low "
+         "speed a lightly damped girder mode can be driven unstable by the loop (a "
+         "vehicle-guideway self-excited vibration). "
+         + ("Found: " + "; ".join(st.self_excited) + "." if st.self_excited else
+            "None found at the speeds and positions checked.") + "\n"]
+    L += over_girder_table(st.over_girder)
+    return L + ["### Modal convergence\n"] + modal_convergence_table(
+        modal_convergence(st.over_girder))
 
 
 def assumptions(st: StabilityStudy) -> list[str]:
@@ -386,6 +409,12 @@ def write_study(st: StabilityStudy, out: Path) -> list[str]:
         write_netcdf(tmp / "margins.nc", st.margins)
         write_json(tmp / "critical_speeds.json", st.critical_json())
         files = ["margins.nc", "critical_speeds.json"]
+        if st.over_girder:
+            write_json(tmp / "over_girder.json", dict(
+                points=[p.to_json() for p in st.over_girder],
+                modal_convergence=modal_convergence(st.over_girder),
+                self_excited=st.self_excited))
+            files.append("over_girder.json")
         if st.map is not None:
             write_netcdf(tmp / "critical_speed_map.nc", st.map)
             files.append("critical_speed_map.nc")

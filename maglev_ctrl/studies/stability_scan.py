@@ -28,7 +28,8 @@ import xarray as xr
 
 from ..design.crossings import UNSTABLE_TOL
 from ..design.linearise import LinearPlant, linearize
-from ..design.loop import Loop, close_loop, closed_loop_eigenvalues
+from ..design.loop import Loop, closed_loop_eigenvalues
+from ..design.modes import DOF_LABELS, closed_loop_modes, dominant_dof
 from ..design.margins import margins
 from ..errors import EquilibriumError, MaglevError, ParameterError
 from ..physics import parameters as prm
@@ -69,10 +70,6 @@ _EXTRA_ATTRS = {
     "pitch_body_deg": ("deg", "trimmed car-body pitch (angle of attack), nose up"),
     "heave_frame_m": ("m", "trimmed levitation-frame heave, up"),
 }
-_UNCOUPLED = 1e-8           # eigenvector share outside the girder states of an uncoupled mode
-#: the vehicle DOFs by state name
-DOF_LABELS = {"u_b": "levitation-frame heave", "theta_b": "levitation-frame pitch",
-              "u_v": "car-body heave", "theta_v": "car-body pitch"}
 
 
 def ascii_text(text) -> str:
@@ -203,48 +200,11 @@ def n_unstable(ev: np.ndarray) -> int:
     return int(np.sum(ev.real > UNSTABLE_TOL))
 
 
-def _closed_loop(pl: LinearPlant, g: dict, tf: float):
-    """Closed-loop state matrix and its state names ([plant, controller])."""
-    ctrl = Loop().controller(pl.K, g["kp"], g["ki"], g["kd"], tf)
-    A = close_loop(pl, ctrl)
-    names = list(pl.state_names) + [f"controller_{j + 1}" for j in range(A.shape[0] - pl.A.shape[0])]
-    return A, names
-
-
 def mode_info(pl: LinearPlant, g: dict, tf: float):
     """Eigenvalues, eigenvectors (columns), per mode whether it is an uncoupled girder mode,
-    and the closed loop's state names."""
-    A, names = _closed_loop(pl, g, tf)
-    ev, vec = np.linalg.eig(A)
-    girder = np.array([n.startswith(("q_w", "dq_w")) for n in names])
-    outside = np.linalg.norm(vec[~girder], axis=0) / np.linalg.norm(vec, axis=0)
-    return ev, vec, outside < _UNCOUPLED, names
-
-
-def dominant_dof(pl: LinearPlant, vec: np.ndarray, names: list[str]) -> tuple[str, str]:
-    """(state name, description) of the mechanical DOF that dominates a mode shape: vehicle
-    heave in m, pitch times l/2 (``pl.half_length_m``: m at the car ends), girder modal
-    coordinates in m; a mode whose relative flux change is ten times its relative gap change
-    (against ``pl.h0``) is a flux-loop mode."""
-    P = pl.trim
-    n2 = len(P.q)
-    mech = np.abs(vec[:n2]).astype(float)
-    scale = np.ones(n2)
-    for j, n in enumerate(names[:n2]):
-        if n.startswith("theta"):
-            scale[j] = pl.half_length_m
-    mech = mech * scale
-    j = int(np.argmax(mech))
-    flux = [i for i, n in enumerate(names) if n.startswith("gamma_")]
-    gamma0 = float(np.mean(P.y[:pl.K]))
-    rel_flux = float(np.max(np.abs(vec[flux]))) / max(gamma0, 1e-12) if flux else 0.0
-    rel_gap = float(mech.max()) / pl.h0
-    if rel_flux > 10 * rel_gap:
-        return "gamma", "magnet flux loop (flux-dominated)"
-    name = names[j]
-    if name in DOF_LABELS:
-        return name, DOF_LABELS[name]
-    return name, f"girder mode {name}"
+    and the closed loop's state names (:func:`~maglev_ctrl.design.modes.closed_loop_modes`)."""
+    m = closed_loop_modes(pl, g, tf)
+    return m.eigenvalues, m.vectors, m.uncoupled, m.names
 
 
 @dataclass(frozen=True)

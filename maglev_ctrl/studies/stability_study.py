@@ -10,17 +10,24 @@ Units: speeds km/h; gains Kp V m/A, Ki V m/(A s), Kd V m s/A.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import xarray as xr
 
+from ..design.over_girder import GirderPoint, with_more_modes
+from ..design.verdict import girder_failures
 from ..physics import parameters as prm
+from ..physics.model import Model
 from .stability_critical import CriticalSpeed, critical_speed_map, find_critical_speeds
 from .stability_scan import Scan, margins_vs_speed, progress_bar, study_loop
 from .stability_verify import verify_critical_speed
 
-__all__ = ["StabilityStudy", "critical_speeds", "run_study"]
+__all__ = ["StabilityStudy", "critical_speeds", "run_study", "GIRDER_SPEEDS_KMH"]
+
+#: speeds of the over-girder check, km/h: standstill and crawling (where EMS lines meet the
+#: self-excited vibration) and one cruising speed
+GIRDER_SPEEDS_KMH = (0.0, 20.0, 100.0)
 
 
 def critical_speeds(params: prm.Parameters, speeds_kmh, *, gains: dict | None = None,
@@ -62,18 +69,30 @@ class StabilityStudy:
     critical: list[CriticalSpeed]
     map: xr.Dataset | None = None
     search_kmh: tuple[float, float] = (0.0, 0.0)
+    over_girder: list[GirderPoint] = field(default_factory=list)  #: n and n + 1 modes
 
     def critical_json(self) -> list[dict]:
         return [c.to_json() for c in self.critical]
 
+    @property
+    def self_excited(self) -> list[str]:
+        """The fourth failure mode beside Wu et al.'s three: the vehicle-guideway self-excited
+        vibration over a girder at standstill or low speed, one sentence per (modes per span,
+        speed) where it occurs (empty: none found)."""
+        return girder_failures(self.over_girder)
+
 
 def run_study(params: prm.Parameters, speeds_kmh, gains: dict | None = None, *, aero: bool = True,
               at: str = "approach", verify: bool = True, map_scales=None, map_factors=None,
-              map_speeds_kmh=None, progress: bool | None = None) -> StabilityStudy:
+              map_speeds_kmh=None, girder_speeds_kmh=GIRDER_SPEEDS_KMH,
+              girder_positions: int = 9, progress: bool | None = None) -> StabilityStudy:
     """Margins over ``speeds_kmh`` (km/h), every critical speed in their range (verified by
     nonlinear runs unless ``verify`` is False), and optionally the critical-speed map over
     ``map_scales`` x ``map_factors`` on ``map_speeds_kmh`` (default the same speeds).
-    ``gains`` override ``params.controller`` (see :func:`loop_gains`)."""
+    ``gains`` override ``params.controller`` (see :func:`loop_gains`). The vehicle over a
+    girder: ``girder_positions`` frozen positions at each of ``girder_speeds_kmh`` (standstill
+    and crawling speeds: the self-excited case), with the model's modes and one more (0 or an
+    empty tuple: not checked)."""
     params, g, _ = study_loop(params, gains)
     ds = margins_vs_speed(params, speeds_kmh, aero=aero, at=at, progress=progress)
     sp = ds.speed_kmh.values
@@ -83,4 +102,9 @@ def run_study(params: prm.Parameters, speeds_kmh, gains: dict | None = None, *, 
         mp = critical_speed_map(params, map_scales, map_factors,
                                 sp if map_speeds_kmh is None else map_speeds_kmh, aero=aero,
                                 at=at, progress=progress)
-    return StabilityStudy(params, g, aero, at, ds, crit, mp, (float(sp.min()), float(sp.max())))
+    girder = []
+    if girder_positions and len(girder_speeds_kmh):
+        girder = with_more_modes(Model(params), g, speeds_kmh=girder_speeds_kmh,
+                                 positions=girder_positions, aero=aero)
+    return StabilityStudy(params, g, aero, at, ds, crit, mp, (float(sp.min()), float(sp.max())),
+                          girder)

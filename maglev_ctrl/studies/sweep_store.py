@@ -37,10 +37,24 @@ RESPONSES = {
     "a_mid_max_departure": ("m/s^2", "max |midspan acceleration| of the departure (last) girder"),
     "gap_min": ("m", "smallest levitation gap of any magnet"),
     "gap_max": ("m", "largest levitation gap of any magnet"),
+    "t_a_mid_max": ("s", "time of a_mid_max_departure since the start (may be after the "
+                    "vehicle has left the last girder)"),
+    "iso2631_awz_rms_m_s2": ("m/s^2", "ISO 2631-1 W_k weighted r.m.s. of the car-body "
+                             "vertical acceleration at its centre, over the run"),
+    "sperling_wz": ("1", "Sperling ride index Wz (vertical) of the car-body acceleration at "
+                    "its centre, over the run"),
+    "voltage_peak_V": ("V", "max |coil voltage| over magnets and time"),
+    "current_peak_A": ("A", "max |coil current| over magnets and time"),
+    "power_peak_W": ("W", "max |coil voltage x current| over magnets and time"),
+    "saturated_fraction": ("1", "fraction of the time steps with any magnet at its voltage "
+                           "limit (magnet.voltage_limit_V)"),
+    "a_mid_dominant_mode": ("1", "girder mode n with the largest midspan acceleration of the "
+                            "departure girder (its modal decomposition)"),
 }
 
-#: format version written into every run file
-RUN_FILE_VERSION = 1
+#: format version written into every run file (2: the responses of RESPONSES since the
+#: ride-comfort / actuator figures; a_mid_max_departure with the free vibration after exit)
+RUN_FILE_VERSION = 2
 
 
 def key(speed: float, aero: str, seed: int) -> tuple:
@@ -95,8 +109,10 @@ def save_record(runs: Path, record: dict) -> tuple:
 
 
 def existing_runs(runs: Path, want_hash: str, out: Path) -> dict:
-    """Saved records by key. Unreadable files are ignored (recomputed and overwritten); a
-    file of another parameter set is refused (ParameterError about ``out``)."""
+    """Saved records by key. Unreadable files are ignored (recomputed and overwritten), and
+    so are files of another :data:`RUN_FILE_VERSION` or without every response of
+    :data:`RESPONSES`; a file of another parameter set is refused (ParameterError about
+    ``out``)."""
     found = {}
     if not runs.is_dir():
         return found
@@ -112,6 +128,8 @@ def existing_runs(runs: Path, want_hash: str, out: Path) -> dict:
             raise ParameterError(
                 f"out = '{out}' holds runs of other parameters ({f.name}: parameter hash {h}, "
                 f"this sweep {want_hash}): use another --out or delete '{runs}'", argument="out")
+        if rec.get("version") != RUN_FILE_VERSION or any(k not in rec for k in RESPONSES):
+            continue
         found[run_key] = rec
     return found
 
@@ -174,6 +192,6 @@ def dataset(done: dict, speeds, aeros, seeds, h: str, params):
         seed=("seed", np.array(seeds, np.int32),
               dict(long_name="irregularity.seed of the rail profile")))
     attrs = dict(title="maglev_ctrl sweep", params_hash=h, maglev_ctrl=__version__,
-                 failed_runs="NaN in a_v_max, a_mid_max_departure, gap_min, gap_max; see status",
+                 failed_runs=f"NaN in {', '.join(RESPONSES)}; see status",
                  parameters=dumps(params))
     return xr.Dataset(data, coords=coords, attrs=attrs)
