@@ -69,6 +69,8 @@ _API = {
     "margins_vs_speed": ("studies.stability", "margins_vs_speed"),
     "critical_speeds": ("studies.stability", "critical_speeds"),
     "margin_study": ("studies.stability", "margin_study"),
+    "modal_convergence_study": ("studies.convergence", "modal_convergence_study"),
+    "over_girder": ("design.over_girder", "over_girder"),
 }
 
 __all__ = sorted([*_API, "__version__", "MaglevError", "ParameterError", "EquilibriumError",

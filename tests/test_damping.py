@@ -23,7 +23,12 @@ from maglev_ctrl.errors import ParameterError
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import loads, paper
 
-P = paper()
+
+def paper3():
+    """The preset with three girder modes per span (what these tests were written for)."""
+    return paper().replace(**{"guideway.modes_per_span": 3})
+
+P = paper3()
 G = P.guideway
 L, EI, MU, C = G.span_length_m, G.flexural_rigidity_Nm2, G.mass_per_length_kg_m, G.damping_Ns_m2
 

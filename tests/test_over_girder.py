@@ -118,3 +118,24 @@ def test_crawling_over_girders_with_four_modes_makes_contact():
     assert 5.0 < run.summary.steps * 1e-3 < 20.0
     ok = simulate(Model(P.replace(**{"guideway.modes_per_span": 3})), 20.0, aero=False)
     assert ok.summary.status == "ok"
+
+
+@pytest.mark.slow
+def test_two_percent_modal_damping_removes_the_flutter():
+    """The same loop and 4 modes per span with 2 % modal damping on every mode: stable at
+    every position (and with the fifth mode), the sheet no longer fails on the girder, and
+    the 20 km/h crawl completes (physics-notes s.7: max Re -0.81 1/s, the mode-1 decay)."""
+    P = paper().replace(**{"guideway.modes_per_span": 4, "guideway.damping_model": "modal",
+                           "guideway.modal_damping_ratio": (0.02,)})
+    model = Model(P)
+    pts = over_girder(model, GAINS, speeds_kmh=(0.0,), positions=9)
+    assert all(p.stable for p in pts) and max(p.max_real_eig for p in pts) < -0.5
+    # over midspan the least damped of all modes is the free span's mode 1: -zeta w1
+    ev = closed_loop_eigenvalues(linearize(model, 0.0, 0.5), Loop(), GAINS["kp"], GAINS["ki"])
+    assert ev.real.max() == pytest.approx(-0.02 * model.omega_modes[0], rel=1e-6)
+    t = tune(P, check_speed_kmh=None, with_paper=False, positions=5, girder_speeds_kmh=(0.0,))
+    assert t.verdict != "failed", t.verdict_reasons
+    assert not any("unstable" in r for r in t.verdict_reasons)
+    run = simulate(Model(P.replace(**{"guideway.n_spans": 3, "irregularity.enabled": False})),
+                   20.0, aero=False)
+    assert run.summary.status == "ok"

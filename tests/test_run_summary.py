@@ -37,13 +37,18 @@ from maglev_ctrl.solvers.route import Route
 from maglev_ctrl.studies.sweep import run_sweep
 from maglev_ctrl.studies.sweep_store import RESPONSES, RUN_FILE_VERSION
 
+
+def paper3():
+    """The preset with three girder modes per span (what these tests were written for)."""
+    return paper().replace(**{"guideway.modes_per_span": 3})
+
 SPEED = 700.0           # km/h: the departure peak falls after the vehicle has left
 NEW_SCALARS = ("iso2631_awz_rms_m_s2", "sperling_wz", "voltage_peak_V", "current_peak_A",
                "power_peak_W", "saturated_fraction", "t_a_mid_max")
 
 
 def smooth_params(n_spans: int = 2):
-    return paper().replace(**{"irregularity.enabled": False, "guideway.n_spans": n_spans})
+    return paper3().replace(**{"irregularity.enabled": False, "guideway.n_spans": n_spans})
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +59,7 @@ def smooth_model():
 @pytest.fixture(scope="module")
 def rough_run():
     """300 km/h over two spans with the rail irregularity, aero on."""
-    return sim.simulate(Model(paper().replace(**{"guideway.n_spans": 2})), 300.0)
+    return sim.simulate(Model(paper3().replace(**{"guideway.n_spans": 2})), 300.0)
 
 
 def modal_constants(params):
@@ -150,7 +155,7 @@ def test_departure_max_agrees_with_idas_over_a_longer_run_out(smooth_model):
 
 def fake_model(c):
     """What ``_free_tail`` reads of a model: the paper's span, damping ``c`` per mode."""
-    m, _, k = modal_constants(paper())
+    m, _, k = modal_constants(paper3())
     return SimpleNamespace(modal_mass=m, modal_stiffness=k, modal_damping=np.asarray(c, float))
 
 
@@ -200,7 +205,7 @@ def test_actuator_figures_are_the_dataset_maxima(rough_run):
     assert s.current_peak_A == float(np.abs(i).max())
     assert s.power_peak_W == float(np.abs(V * i).max())
     assert s.power_peak_W > s.voltage_peak_V > 10 * abs(float(V[0, 0]))   # far above V0
-    assert math.isinf(paper().magnet.voltage_limit_V)
+    assert math.isinf(paper3().magnet.voltage_limit_V)
     assert s.saturated_fraction == 0.0
 
 
@@ -221,7 +226,7 @@ def test_saturated_fraction_counts_steps_with_any_magnet_at_the_limit():
 
 def test_a_run_that_stopped_early_has_no_comfort_figures():
     """A contact (negative Kp) stops the run: comfort None, extremes over what was computed."""
-    P = paper().replace(**{"guideway.n_spans": 2})
+    P = paper3().replace(**{"guideway.n_spans": 2})
     run = sim.simulate(Model(P), 300.0, gains={"kp": -P.controller.kp})
     s, ds = run.summary, run.dataset
     assert s.status == "ContactError" and 0 < s.steps < 200
@@ -237,7 +242,7 @@ def test_a_run_that_stopped_early_has_no_comfort_figures():
 # ---- summary.json and the sweep -----------------------------------------------------------------
 
 def test_summary_json_carries_the_new_fields(tmp_path, rough_run):
-    pfile = write(tmp_path / "short.toml", SHORT)
+    pfile = write(tmp_path / "short.toml", SHORT + "modes_per_span = 3\n")
     assert cli_main(["simulate", "--params", pfile, "--speed", 300, "--out", tmp_path / "o"]) == 0
     written = json.loads((tmp_path / "o" / "summary.json").read_text())
     want = rough_run.summary.to_json()

@@ -188,7 +188,8 @@ def test_tuned_gains_levitate(model, tuned, speed, aero):
 def test_tune_workflow_and_report(tmp_path):
     """The whole workflow writes zn.json with the required fields and the figures."""
     from maglev_ctrl.design import tuning_report
-    t = tune(paper().replace(**{"guideway.n_spans": 2}), check_speed_kmh=250.0, positions=3,
+    t = tune(paper().replace(**{"guideway.n_spans": 2, "guideway.modes_per_span": 3}),
+             check_speed_kmh=250.0, positions=3,
              girder_speeds_kmh=(0.0,))
     tuning_report.write(t, tmp_path)
     import json

@@ -39,6 +39,8 @@ class Tuning:
     margins: Margins | None
     closed_loop_eigs: np.ndarray | None
     nonlinear: NonlinearCheck | None
+    #: the same run with the amplifier of ``verdict.check_voltage_limit_V`` (None: not run)
+    nonlinear_limited: NonlinearCheck | None = None
     paper: list = field(default_factory=list)
     responses: dict | None = None
     other_points: list = field(default_factory=list)
@@ -83,6 +85,8 @@ class Tuning:
             margins=None if self.margins is None else self.margins.to_json(),
             margins_other_operating_points=self.other_points,
             nonlinear_check=None if self.nonlinear is None else self.nonlinear.to_json(),
+            nonlinear_check_limited=None if self.nonlinear_limited is None
+            else self.nonlinear_limited.to_json(),
             paper_comparison=self.paper,
             over_girder=[p.to_json() for p in self.over_girder],
             modal_convergence=self.modal_convergence(),
@@ -191,6 +195,11 @@ def _verify(t: Tuning, model: Model, check_speed_kmh, check_aero, positions, gir
         check_model = (model if not gains["kd"] or model.layout.derivative
                        else Model(params.replace(**{"controller.kd": gains["kd"]})))
         t.nonlinear = nonlinear_check(check_model, gains, check_speed_kmh, check_aero)
+        limit = params.verdict.check_voltage_limit_V
+        if math.isfinite(limit) and limit < check_model.params.magnet.voltage_limit_V:
+            step(f"nonlinear check with a {limit:g} V amplifier")
+            limited = Model(check_model.params.replace(**{"magnet.voltage_limit_V": limit}))
+            t.nonlinear_limited = nonlinear_check(limited, gains, check_speed_kmh, check_aero)
 
 
 def _judge(t: Tuning) -> tuple[str, list[str]]:
@@ -205,9 +214,11 @@ def _judge(t: Tuning) -> tuple[str, list[str]]:
                  f"{r['max_real_eig']:+.3g} 1/s)" for r in t.other_points
                  if "error" not in r and r["max_real_eig"] >= 0]
     failures += girder_failures(t.over_girder)
-    if t.nonlinear is not None and not t.nonlinear.passed:
-        failures.append(f"the nonlinear check at {t.nonlinear.speed_kmh:g} km/h failed ("
-                        f"{t.nonlinear.message or 'a gap left its bounds'})")
+    for nl in (t.nonlinear, t.nonlinear_limited):
+        if nl is not None and not nl.passed:
+            amp = "" if math.isinf(nl.voltage_limit_V) else f" with a {nl.voltage_limit_V:g} V amplifier"
+            failures.append(f"the nonlinear check at {nl.speed_kmh:g} km/h{amp} failed ("
+                            f"{nl.message or 'a gap left its bounds'})")
     where = f"the tuning point ({t.plant.speed_kmh:g} km/h, {t.plant.at})"
     rows = [(where, t.margins.to_json())]
     rows += [(f"{r['speed_kmh']:g} km/h, {r['at']}", r) for r in t.other_points
@@ -216,6 +227,12 @@ def _judge(t: Tuning) -> tuple[str, list[str]]:
               f"({p.modes_per_span} modes per span)", p.to_json())
              for p in t.over_girder if p.stable]
     shortfalls = margin_shortfalls(rows, t.params.verdict, t.params.controller.loop_delay_s)
+    lim, cap = t.nonlinear_limited, t.params.verdict.saturation_max_fraction
+    if lim is not None and lim.passed and lim.saturated_fraction > cap:
+        shortfalls.append(
+            f"the {lim.voltage_limit_V:g} V amplifier is saturated {lim.saturated_fraction:.0%} "
+            f"of the time at {lim.speed_kmh:g} km/h (accepted: {cap:.0%}); without a limit the "
+            f"design asks for {t.nonlinear.voltage_peak_V:.4g} V peak")
     return judge(failures, shortfalls)
 
 
@@ -257,13 +274,18 @@ class NonlinearCheck:
     passed: bool                #: completed with every gap inside the bounds
     status: str                 #: the run's status ("ok" or the error class)
     message: str                #: the run's error message, if any
+    voltage_limit_V: float = float("inf")   #: the amplifier's limit in this run, V
+    voltage_peak_V: float = float("nan")    #: max |coil voltage|, V
+    saturated_fraction: float = 0.0         #: fraction of the time any magnet is saturated
     time: np.ndarray = field(repr=False, default=None)   #: time of the gap trace, s
     gap: np.ndarray = field(repr=False, default=None)    #: gap trace (time x magnet), m
 
     def to_json(self) -> dict:
         return dict(speed_kmh=self.speed_kmh, aero=self.aero, gap_min=self.gap_min,
                     gap_max=self.gap_max, a_v_max=self.a_v_max, bounds_m=self.bounds_m,
-                    passed=self.passed, status=self.status, message=self.message)
+                    passed=self.passed, status=self.status, message=self.message,
+                    voltage_limit_V=self.voltage_limit_V, voltage_peak_V=self.voltage_peak_V,
+                    saturated_fraction=self.saturated_fraction)
 
 
 def nonlinear_check(model: Model, gains: dict, speed_kmh: float, aero: bool) -> NonlinearCheck:
@@ -279,8 +301,10 @@ def nonlinear_check(model: Model, gains: dict, speed_kmh: float, aero: bool) -> 
     passed = (run.error is None and 0.5 * h0 <= s.gap_min and s.gap_max <= 1.5 * h0)
     return NonlinearCheck(speed_kmh=speed_kmh, aero=aero, gap_min=s.gap_min, gap_max=s.gap_max,
                           a_v_max=s.a_v_max, bounds_m=[0.5 * h0, 1.5 * h0], passed=bool(passed),
-                          status=s.status, message=s.message, time=run.dataset.time.values,
-                          gap=run.dataset.gap.values)
+                          status=s.status, message=s.message,
+                          voltage_limit_V=model.params.magnet.voltage_limit_V,
+                          voltage_peak_V=s.voltage_peak_V, saturated_fraction=s.saturated_fraction,
+                          time=run.dataset.time.values, gap=run.dataset.gap.values)
 
 
 def paper_comparison(params: prm.Parameters, design: Tuning | None = None) -> list[dict]:

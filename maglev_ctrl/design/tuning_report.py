@@ -219,11 +219,14 @@ def _verdict_rules(t) -> list[str]:
     return ["## Verdict rules\n",
             "* **FAILED**: Ziegler-Nichols does not apply, or the tuned loop is unstable at the "
             "tuning point, at another operating point, at a frozen position over a girder (with "
-            "the model's modes per span or one more), or the nonlinear check fails.",
+            "the model's modes per span or one more), or the nonlinear check fails (with the "
+            f"model's amplifier or with a {v.check_voltage_limit_V:g} V one).",
             f"* **PASSED with warnings**: stable everywhere, but somewhere Ms > {v.ms_max:g}, "
             f"PM < {v.pm_min_deg:g} deg, upper gain margin < {v.gm_upper_min:g}, lower gain "
             f"margin > {v.gm_lower_max:g} or delay margin < {v.delay_margin_min_fraction:g} x "
-            "the loop delay (the thresholds are `[verdict]` parameters).",
+            "the loop delay, or the amplifier is saturated more than "
+            f"{v.saturation_max_fraction:.0%} of the time (the thresholds are `[verdict]` "
+            "parameters).",
             "* **PASSED**: neither.", ""]
 
 
@@ -307,18 +310,23 @@ def _other_points(t) -> list[str]:
 
 
 def _nonlinear(t) -> list[str]:
-    L = []
-    if t.nonlinear:
-        n = t.nonlinear
-        L.append("## Nonlinear verification\n")
+    if not t.nonlinear:
+        return []
+    L = ["## Nonlinear verification\n"]
+    for n in (t.nonlinear, t.nonlinear_limited):
+        if n is None:
+            continue
+        amp = ("an ideal amplifier" if n.voltage_limit_V == float("inf")
+               else f"a {n.voltage_limit_V:g} V amplifier (saturated {n.saturated_fraction:.0%} "
+                    "of the time)")
         L.append(f"Run over {t.params.guideway.n_spans} spans at {n.speed_kmh:g} km/h, aero "
-                 f"{'on' if n.aero else 'off'}, with irregularity: gaps "
+                 f"{'on' if n.aero else 'off'}, with irregularity and {amp}: gaps "
                  f"{n.gap_min * 1e3:.2f}-{n.gap_max * 1e3:.2f} mm (bounds "
                  f"{n.bounds_m[0] * 1e3:g}-{n.bounds_m[1] * 1e3:g} mm), car-body "
-                 f"a_v,max {n.a_v_max:.3g} m/s^2: **{'passed' if n.passed else 'FAILED'}**"
+                 f"a_v,max {n.a_v_max:.3g} m/s^2, peak coil voltage {n.voltage_peak_V:.4g} V: "
+                 f"**{'passed' if n.passed else 'FAILED'}**"
                  + (f" ({n.message})" if n.message else "") + ".\n")
     return L
-
 
 def _paper_side_by_side(t) -> list[str]:
     L = []

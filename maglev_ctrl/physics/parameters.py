@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
+from .validation import check_field, check_table_path
 
 __all__ = [
     "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation", "Verdict",
@@ -56,8 +57,9 @@ class Guideway:
                                      "3.76 t/m)", 0.0, None, lo_open=True)
     damping_Ns_m2: float = _f(15.4e3, "N s/m^2", "c", "girder damping per unit length (Table 1: "
                               "15.4 kN s/m/m)", 0.0, None)
-    modes_per_span: int = _f(3, "-", "n", "assumed modes sin(n pi x/L) per span, eq 10 "
-                             "(not in the paper)", 1, 20)
+    modes_per_span: int = _f(3, "-", "n", "assumed modes sin(n pi x/L) per span, eq 10 (not "
+                             "in the paper; what 3 modes miss, and why every stability verdict "
+                             "is re-checked with one more: docs/model.md s.9)", 1, 20)
     damping_model: str = _f("mass", "-", "-", "'mass': the paper's c per unit length (modal "
                             "damping ratio c / (2 m omega_n), falling as 1/n^2); 'modal': "
                             "modal_damping_ratio per mode; 'rayleigh': ratios "
@@ -121,11 +123,17 @@ class Magnet:
     contact_gap_m: float = _f(0.001, "m", "h_min", "a gap at or below this is magnet-rail "
                               "contact and stops a run (not in the paper)", 0.0, None)
     voltage_limit_V: float = _f(float("inf"), "V", "V_max", "coil voltage saturation |V| <= "
-                                "V_max of the magnet's power amplifier (inf: no limit; not in "
-                                "the paper)", 0.0, None, lo_open=True, allow_inf=True)
+                                "V_max of the magnet's power amplifier, after the loop delay "
+                                "(not in the paper, which has none: inf, the paper's ideal "
+                                "amplifier; every verdict is re-checked with "
+                                "verdict.check_voltage_limit_V, docs/model.md s.10). With this or "
+                                "current_limit_A finite the amplifier is a two-quadrant chopper "
+                                "(V of either sign, current never negative: an attractive magnet "
+                                "cannot push) and the integral has anti-windup; must exceed "
+                                "V0 = R0 i0", 0.0, None, lo_open=True, allow_inf=True)
     current_limit_A: float = _f(float("inf"), "A", "i_max", "coil current limit of the power "
-                                "amplifier (inf: no limit; the current is never negative: an "
-                                "attractive magnet cannot push)", 0.0, None, lo_open=True,
+                                "amplifier, held while the voltage limit allows (inf: no "
+                                "limit; must exceed i0)", 0.0, None, lo_open=True,
                                 allow_inf=True)
 
 
@@ -251,6 +259,12 @@ class Verdict:
                              "controller may drop to this factor)", 0.0, 1.0)
     delay_margin_min_fraction: float = _f(0.5, "-", "-", "smallest delay margin accepted, as a "
                                           "fraction of controller.loop_delay_s", 0.0, None)
+    check_voltage_limit_V: float = _f(440.0, "V", "V_max", "the amplifier every verdict is "
+                                      "re-checked with (440 V: a chopper on a 440 V DC link, a "
+                                      "common EMS figure; inf: no re-check)", 0.0, None,
+                                      lo_open=True, allow_inf=True)
+    saturation_max_fraction: float = _f(0.01, "-", "-", "largest fraction of the time an "
+                                        "amplifier may spend saturated", 0.0, 1.0)
 
 
 SECTIONS = {"guideway": Guideway, "vehicle": Vehicle, "magnet": Magnet, "controller": Controller,
@@ -327,14 +341,14 @@ class Parameters:
             if not isinstance(sec, cls):
                 raise ParameterError(f"section '{sec_name}' must be a {cls.__name__}")
             for f in dataclasses.fields(cls):
-                _check_field(f"{sec_name}.{f.name}", f, getattr(sec, f.name))
+                check_field(f"{sec_name}.{f.name}", f, getattr(sec, f.name))
         v = self.vehicle
         extent = (v.n_magnets - 1) * v.magnet_spacing_m
         if extent > v.length_m:
             raise ParameterError(
                 f"vehicle.magnet_spacing_m = {v.magnet_spacing_m:g} puts the magnets over "
                 f"{extent:g} m: (K-1) d must be <= vehicle.length_m = {v.length_m:g} m")
-        _check_table_path(self.aero.table)
+        check_table_path(self.aero.table)
         ir = self.irregularity
         if ir.wavelength_min_m >= ir.wavelength_max_m:
             raise ParameterError(
@@ -373,75 +387,6 @@ def _check_damping(g: Guideway) -> None:
                 f"({w / (2 * math.pi):.4g} Hz) the damping ratio {zeta:.4g}: allowed >= 0 and "
                 "< 1 for every mode")
 
-
-def _check_list(name: str, f: dataclasses.Field, value: Any) -> None:
-    md = f.metadata
-    lo_n, hi_n = md["length"]
-    if not isinstance(value, tuple) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-        raise ParameterError(f"{name} = {value!r} has the wrong type: expected a number or a "
-                             "list of numbers")
-    if len(value) < lo_n or (hi_n is not None and len(value) > hi_n):
-        want = f"{lo_n}" if lo_n == hi_n else f"at least {lo_n}"
-        raise ParameterError(f"{name} = {list(value)!r} needs {want} value(s)")
-    for v in value:
-        _check_number(name, md, v)
-
-
-def _check_number(name: str, md, value) -> None:
-    try:
-        finite = math.isfinite(value)
-    except OverflowError:  # an integer too large for a float
-        finite = False
-    if not finite and not (md.get("allow_inf") and value == math.inf):
-        shown = value if isinstance(value, float) else f"{str(value)[:20]}... ({len(str(value))} digits)"
-        raise ParameterError(f"{name} = {shown} must be a finite number of float range"
-                             + (" (or inf: no limit)" if md.get("allow_inf") else ""))
-    lo, hi = md.get("lo"), md.get("hi")
-    bad = ((lo is not None and (value <= lo if md["lo_open"] else value < lo))
-           or (hi is not None and (value >= hi if md["hi_open"] else value > hi)))
-    if bad:
-        raise ParameterError(f"{name} = {value!r} is out of range: allowed {_range_text(md)}"
-                             f" ({md['unit']})")
-
-
-def _check_field(name: str, f: dataclasses.Field, value: Any) -> None:
-    md = f.metadata
-    if md.get("length"):
-        return _check_list(name, f, value)
-    want = f.type if isinstance(f.type, type) else {"float": float, "int": int, "str": str,
-                                                      "bool": bool}[f.type]
-    if want is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    elif want is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    else:
-        ok = isinstance(value, want)
-    if not ok:
-        raise ParameterError(f"{name} = {value!r} has the wrong type: expected {want.__name__}")
-    if md.get("choices") and value not in md["choices"]:
-        raise ParameterError(f"{name} = {value!r} is not allowed: choose one of "
-                             + ", ".join(repr(c) for c in md["choices"]))
-    if want in (int, float):
-        _check_number(name, md, value)
-
-
-def _check_table_path(path: str) -> None:
-    if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in path):
-        raise ParameterError(f"aero.table = {path!r} contains control characters: not a file path")
-
-
-def _range_text(md) -> str:
-    lo, hi = md.get("lo"), md.get("hi")
-    parts = []
-    if lo is not None:
-        parts.append(f"{'>' if md['lo_open'] else '>='} {lo:g}")
-    if hi is not None:
-        parts.append(f"{'<' if md['hi_open'] else '<='} {hi:g}")
-    return " and ".join(parts) if parts else "any value"
-
-
-# ---- presets ---------------------------------------------------------------------------------
 
 PAPER_ERRATA = (
     "Table 1 EI '2.5e7 kN m^2' read as 2.5e10 N m^2; m '3.76 t/m' as 3760 kg/m; "
@@ -516,7 +461,7 @@ def from_dict(data: dict, base_dir: Path | None = None) -> Parameters:
                                      + ", ".join(sorted(names)))
         values = dict(content)
         if sec_name == "aero" and isinstance(values.get("table"), str) and values["table"]:
-            _check_table_path(values["table"])
+            check_table_path(values["table"])
             path = Path(values["table"])
             if not path.is_absolute() and base_dir is not None:
                 values["table"] = str((base_dir / path).resolve())

@@ -14,11 +14,13 @@ import math
 import casadi as ca
 import numpy as np
 
+from ..errors import ParameterError
 from . import aero as aero_mod
 from .inputs import SIZE as N_INPUTS
 from .inputs import RunInputs
 
-__all__ = ["core_function", "girder_function", "plant_function", "residual_scales"]
+__all__ = ["core_function", "girder_function", "has_actuator_limits", "plant_function",
+           "residual_scales"]
 
 
 def _gap(model, qv, vv, w, wdot, r, rdot):
@@ -62,13 +64,25 @@ def _controller(model, y, h, dh, u, ri):
     return e, ca.vertcat(*volt), ydot_filter, ydot_delay
 
 
-
 def has_actuator_limits(params) -> bool:
     """Whether the model has the amplifier's limits (docs/model.md, "Actuator limits"): a
     finite ``magnet.voltage_limit_V`` or ``magnet.current_limit_A``. With both inf the coil
     sees the delayed command (eq 6 with an ideal amplifier) and nothing below is built."""
     mg = params.magnet
     return math.isfinite(mg.voltage_limit_V) or math.isfinite(mg.current_limit_A)
+
+
+def _check_limits(params) -> None:
+    """The amplifier must hold the static operating point: V_max > V0 = R0 i0, i_max > i0."""
+    mg = params.magnet
+    v0 = mg.coil_resistance_ohm * mg.nominal_current_A
+    if not mg.voltage_limit_V > v0:
+        raise ParameterError(f"magnet.voltage_limit_V = {mg.voltage_limit_V:g} is out of range: "
+                             f"allowed > V0 = R0 i0 = {v0:g} V (the static coil voltage)")
+    if not mg.current_limit_A > mg.nominal_current_A:
+        raise ParameterError(f"magnet.current_limit_A = {mg.current_limit_A:g} is out of range: "
+                             f"allowed > i0 = magnet.nominal_current_A = "
+                             f"{mg.nominal_current_A:g} A")
 
 
 def _amplifier(model, V_cmd):
@@ -120,6 +134,7 @@ def _integral_rate(model, e, V, V_cmd, ri):
     track = (V - V_cmd) / (ca.fmax(ri.ki, 1e-9) * tt)
     return e + ca.if_else(ri.ki > 0, track, 0)
 
+
 def _vehicle_forces(model, qv, vv, G, ri):
     """Right-hand side of the vehicle's heave and pitch equations (eqs 3-4 with total
     quantities, errata 3-4) with the aerodynamic loads of eq 13 (erratum 5: on the car body
@@ -156,10 +171,13 @@ def core_function(model) -> ca.Function:
 
     * ``Fv``: right-hand side of ``M_v qv'' = Fv`` (eqs 3-4 with errata 3-5): suspension,
       magnet forces, weight, aerodynamic loads; N and N m.
-    * ``ydot``: eq 6 (flux), eq 7 (integral of the flux error), Pade delay states.
+    * ``ydot``: eq 6 (flux), eq 7 (integral of the flux error; with actuator limits the
+      anti-windup of :func:`_integral_rate`), derivative filter, Pade delay states.
     * ``G`` magnet forces (eq 5, N, up on the frame, down on the rail), ``h`` gaps (m),
-      ``V`` coil voltages after the delay (V), ``i = gamma h`` currents (A), ``e`` the
-      flux error ``gamma_ref - gamma`` the controller acts on (A/m).
+      ``V`` coil voltages after the delay (V; with actuator limits the voltage the
+      amplifier applies: the delayed command saturated, see :func:`_chopper`), ``i = gamma
+      h`` currents (A), ``e`` the flux error ``gamma_ref - gamma`` the controller acts on
+      (A/m).
 
     ``w, wdot``: girder deflection under the magnets, downward positive, and its total
     time derivative; ``r, rdot``: rail irregularity under the magnets and its total time
@@ -184,6 +202,7 @@ def core_function(model) -> ca.Function:
     current = gamma * h
     dz = e                                   # eq 7: z' = e
     if has_actuator_limits(model.params):    # docs/model.md "Actuator limits"
+        _check_limits(model.params)
         V_cmd = V
         dgamma, V = _chopper(model, _amplifier(model, V_cmd), gamma, h, dh, current, ri)
         dz = _integral_rate(model, e, V, V_cmd, ri)

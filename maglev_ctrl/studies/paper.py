@@ -331,27 +331,61 @@ def fig7_peaks(ds: xr.Dataset, params: prm.Parameters, aero: str = "off") -> lis
     return out
 
 
-def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, *, quick: bool, workers,
-                scheduler, progress) -> dict:
-    """The claims re-checked with one more girder mode per span: the sweep again on a coarser
-    grid (every 100 km/h with ``quick``, else every 50 km/h), aero on and off, into
-    ``out/modal_check``; returns each claim's verdict with n and n + 1 modes and whether it
-    changed."""
+def comfort_and_actuator(ds: xr.Dataset, speeds_kmh=(100.0, 300.0, 500.0, 700.0)) -> list[dict]:
+    """Ride comfort (ISO 2631-1 weighted rms, Sperling Wz, at the car-body centre) and the
+    actuator demand (peak coil voltage, fraction of time saturated) at ``speeds_kmh`` (the
+    nearest speeds of the sweep), aero off and on, seed mean."""
+    keys = ("iso2631_awz_rms_m_s2", "sperling_wz", "voltage_peak_V", "saturated_fraction")
+    have = [k for k in keys if k in ds]
+    rows = []
+    for v in speeds_kmh:
+        v = float(ds.speed_kmh.sel(speed_kmh=v, method="nearest"))
+        for aero in ("off", "on"):
+            rows.append(dict(speed_kmh=v, aero=aero, **{
+                k: float(_sel(ds, k, aero).sel(speed_kmh=v)) for k in have}))
+    return rows
+
+
+def _recheck(variant: prm.Parameters, ds: xr.Dataset, out: Path, *, quick: bool, workers,
+             scheduler, progress) -> tuple[list, list[dict]]:
+    """The sweep again with ``variant`` on a coarser grid (every 100 km/h with ``quick``, else
+    every 50 km/h), aero on and off, into ``out``; each claim's verdict on the same speeds
+    of ``ds`` and of the variant, and whether it changed."""
     from .sweep import run_sweep
 
-    n = params.guideway.modes_per_span
-    more = params.replace(**{"guideway.modes_per_span": n + 1})
     speeds = np.arange(100.0, 700.01, 100.0 if quick else 50.0)
-    ds_more = run_sweep(more, speeds, aero=("on", "off"), out=out / "modal_check",
-                        workers=workers, scheduler=scheduler, progress=progress)
-    h0 = params.magnet.nominal_gap_m
+    ds_var = run_sweep(variant, speeds, aero=("on", "off"), out=out, workers=workers,
+                       scheduler=scheduler, progress=progress)
+    h0 = variant.magnet.nominal_gap_m
     base = {v["claim"]: v for v in claim_verdicts(ds.sel(speed_kmh=speeds), h0)}
     rows = []
-    for v in claim_verdicts(ds_more, h0):
+    for v in claim_verdicts(ds_var, h0):
         b = base[v["claim"]]
-        rows.append(dict(claim=v["claim"], holds_n=b["holds"], holds_n_plus_1=v["holds"],
-                         changed=b["holds"] != v["holds"], evidence_n_plus_1=v["evidence"]))
-    return dict(modes_per_span=[n, n + 1], speeds_kmh=speeds.tolist(), claims=rows)
+        rows.append(dict(claim=v["claim"], holds_base=b["holds"], holds_variant=v["holds"],
+                         changed=b["holds"] != v["holds"], evidence_variant=v["evidence"]))
+    return speeds.tolist(), rows
+
+
+def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict:
+    """The claims re-checked with one more girder mode per span (``out/modal_check``)."""
+    n = params.guideway.modes_per_span
+    more = params.replace(**{"guideway.modes_per_span": n + 1})
+    speeds, rows = _recheck(more, ds, out / "modal_check", **kw)
+    return dict(label=f"{n + 1} instead of {n} girder modes per span", folder="modal_check",
+                base=f"{n} modes", variant=f"{n + 1} modes", speeds_kmh=speeds, claims=rows)
+
+
+def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict | None:
+    """The claims re-checked with the amplifier of ``verdict.check_voltage_limit_V``
+    (``out/actuator_check``); None when that is no tighter than the study's own amplifier."""
+    limit = params.verdict.check_voltage_limit_V
+    if not math.isfinite(limit) or limit >= params.magnet.voltage_limit_V:
+        return None
+    speeds, rows = _recheck(params.replace(**{"magnet.voltage_limit_V": limit}), ds,
+                            out / "actuator_check", **kw)
+    return dict(label=f"a {limit:g} V amplifier (coil voltage saturation, current >= 0, "
+                      "anti-windup)", folder="actuator_check", base="ideal amplifier",
+                variant=f"{limit:g} V", speeds_kmh=speeds, claims=rows)
 
 
 def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict]) -> dict:
@@ -454,9 +488,10 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     steps = step_size_check(tuned, check_speeds, dt)
     timings["step_size_check_s"] = time.perf_counter() - t3
     t5 = time.perf_counter()
-    modal = modal_check(tuned, ds, out, quick=quick, workers=workers, scheduler=scheduler,
-                        progress=progress)
-    timings["modal_check_s"] = time.perf_counter() - t5
+    kw = dict(quick=quick, workers=workers, scheduler=scheduler, progress=progress)
+    rechecks = [r for r in (modal_check(tuned, ds, out, **kw), actuator_check(tuned, ds, out, **kw))
+                if r is not None]
+    timings["rechecks_s"] = time.perf_counter() - t5
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
         figs = paper_report.write_figures(_figure_data(ds, tuned, sens), tmp)
@@ -468,7 +503,8 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     write_text(out / "report.md", paper_report.report_markdown(
         params=params, tuned=tuned, tuning=tuning, speeds=ds.speed_kmh.values,
         verdicts=verdicts, bands=bands, steps=steps, sens=sens, failed=failed, figures=figs,
-        timings=timings, quick=quick, dt=dt, peaks=fig7_peaks(ds, tuned), modal=modal))
+        timings=timings, quick=quick, dt=dt, peaks=fig7_peaks(ds, tuned), rechecks=rechecks,
+        comfort=comfort_and_actuator(ds)))
     write_json(out / "verdicts.json", dict(verdicts=verdicts, step_size=steps, timings=timings,
-                                           modal_convergence=modal, fig7_peaks=fig7_peaks(ds, tuned)))
+                                           rechecks=rechecks, fig7_peaks=fig7_peaks(ds, tuned)))
     return StudyResult(out, verdicts, timings, failed)

@@ -207,20 +207,51 @@ def _mechanism(peaks: list[dict]) -> list[str]:
                          "nearest excitation of that mode"], rows) + [""]
 
 
-def _modal_check(modal: dict) -> list[str]:
-    n, n1 = modal["modes_per_span"]
-    L = ["## Modal convergence\n",
-         f"The claims re-checked with {n1} instead of {n} girder modes per span (the sweep again "
-         f"at {', '.join(f'{v:g}' for v in modal['speeds_kmh'])} km/h, aero on and off; "
-         "`modal_check/`). A verdict that changes rests on the modal truncation.\n"]
-    rows = [[r["claim"], "yes" if r["holds_n"] else "no", "yes" if r["holds_n_plus_1"] else "no",
-             "**yes**" if r["changed"] else "no", r["evidence_n_plus_1"]] for r in modal["claims"]]
-    return L + md_table(["claim", f"holds ({n} modes)", f"holds ({n1} modes)", "changed",
-                         f"evidence with {n1} modes"], rows) + [""]
+def _comfort(rows: list[dict], voltage_limit_V: float) -> list[str]:
+    """Ride comfort and actuator demand at a few speeds."""
+    if not rows:
+        return []
+    limit = ("no limit (`magnet.voltage_limit_V = inf`)" if voltage_limit_V == float("inf")
+             else f"{voltage_limit_V:g} V")
+    L = ["## Ride comfort and actuator demand\n",
+         "Car-body vertical acceleration at its centre over the whole run: ISO 2631-1 W_k "
+         "weighted rms (with band limiting) and the Sperling ride index Wz (1: very good, 2: "
+         "good, 3: satisfactory; both depend on the record length, i.e. on the speed); the "
+         f"peak coil voltage against V0 = R0 i0 and the amplifier's limit ({limit}).\n"]
+    L += md_table(["speed (km/h)", "aero", "ISO 2631 a_w (m/s^2)", "Sperling Wz",
+                   "peak voltage (V)", "time saturated"],
+                  [[f"{r['speed_kmh']:g}", r["aero"], _num(r.get("iso2631_awz_rms_m_s2"), ".3g"),
+                    _num(r.get("sperling_wz"), ".3g"), _num(r.get("voltage_peak_V"), ".4g"),
+                    _num(r.get("saturated_fraction"), ".1%")] for r in rows])
+    return L + [""]
+
+
+def _num(x, spec: str) -> str:
+    return "-" if x is None or x != x else format(x, spec)
+
+
+def _recheck(r: dict) -> list[str]:
+    """One re-check of the claims (more modes, a real amplifier) as a table."""
+    L = [f"The claims re-checked with {r['label']} (the sweep again at "
+         f"{', '.join(f'{v:g}' for v in r['speeds_kmh'])} km/h, aero on and off; "
+         f"`{r['folder']}/`). A verdict that changes does not survive it.\n"]
+    rows = [[x["claim"], "yes" if x["holds_base"] else "no", "yes" if x["holds_variant"] else "no",
+             "**yes**" if x["changed"] else "no", x["evidence_variant"]] for x in r["claims"]]
+    return L + md_table(["claim", f"holds ({r['base']})", f"holds ({r['variant']})", "changed",
+                         f"evidence with {r['variant']}"], rows) + [""]
+
+
+def _rechecks(rechecks: list[dict]) -> list[str]:
+    if not rechecks:
+        return []
+    L = ["## Do the verdicts survive? Modal convergence and the actuator\n"]
+    for r in rechecks:
+        L += _recheck(r)
+    return L
 
 
 def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, sens, failed,
-                    figures, timings, quick, dt, peaks=(), modal=None) -> str:
+                    figures, timings, quick, dt, peaks=(), rechecks=(), comfort=()) -> str:
     """The text of ``report.md``.
 
     Parameters
@@ -238,17 +269,19 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
     quick : the coarse grid was run
     dt : time step, s
     peaks : Fig. 7's peaks (:func:`~maglev_ctrl.studies.paper.fig7_peaks`)
-    modal : the claims with one more girder mode (:func:`~maglev_ctrl.studies.paper.modal_check`)
+    rechecks : the claims re-checked (:func:`~maglev_ctrl.studies.paper.modal_check`,
+        :func:`~maglev_ctrl.studies.paper.actuator_check`)
+    comfort : ride comfort and actuator rows (:func:`~maglev_ctrl.studies.paper.comfort_and_actuator`)
     """
     L = _header(params, speeds, quick, dt)
     L += _controller(tuning, tuned)
     L += _claims(verdicts)
     L += _bands(bands)
     L += _mechanism(list(peaks))
+    L += _comfort(list(comfort), tuned.magnet.voltage_limit_V)
     L += _sensitivity(sens)
     L += _step_size(steps, dt)
-    if modal:
-        L += _modal_check(modal)
+    L += _rechecks(list(rechecks))
     L += _failed(failed)
     closing = closing_sections([*NOT_IN_PAPER, "errata applied to the paper's equations: see "
                                 "`docs/model.md` section 7"], figures)

@@ -85,7 +85,7 @@ class StabilityStudy:
 def run_study(params: prm.Parameters, speeds_kmh, gains: dict | None = None, *, aero: bool = True,
               at: str = "approach", verify: bool = True, map_scales=None, map_factors=None,
               map_speeds_kmh=None, girder_speeds_kmh=GIRDER_SPEEDS_KMH,
-              girder_positions: int = 9, progress: bool | None = None) -> StabilityStudy:
+              girder_positions: int = 17, progress: bool | None = None) -> StabilityStudy:
     """Margins over ``speeds_kmh`` (km/h), every critical speed in their range (verified by
     nonlinear runs unless ``verify`` is False), and optionally the critical-speed map over
     ``map_scales`` x ``map_factors`` on ``map_speeds_kmh`` (default the same speeds).
