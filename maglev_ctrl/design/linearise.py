@@ -171,7 +171,7 @@ def _build_linearisation(model: Model):
     return fun
 
 
-def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach",
+def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach", *,
               aero: bool | None = None, gains: dict | None = None) -> LinearPlant:
     """Linearise the open-loop plant about the closed loop's trimmed equilibrium.
 

@@ -82,7 +82,7 @@ def moving_force_closed_form(guideway: Guideway, speed_kmh: float, force_N: floa
     return q
 
 
-def moving_force(model: Model, speed_kmh: float, force_N: float, dt: float | None = None,
+def moving_force(model: Model, speed_kmh: float, force_N: float, *, dt: float | None = None,
                  free_time_s: float | None = None) -> xr.Dataset:
     """Span 1 alone under a constant force P (N, downward) moving at ``speed_kmh``.
 

@@ -105,7 +105,7 @@ class RunResult:
 
 
 
-def simulate(model: Model, speed_kmh: float | None = None, aero: bool | None = None,
+def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None = None,
              dt: float | None = None, integrator: str = "newmark", gains: dict | None = None,
              reference_tol: float = 1e-9) -> RunResult:
     """One closed-loop run over the guideway at constant speed, from the trimmed equilibrium.
@@ -260,7 +260,7 @@ def _dataset(model: Model, p, traj: dict, integrator: str) -> xr.Dataset:
     data = {
         "gap": (dims_m, h.T, dict(units="m", long_name="levitation gap h_k")),
         "flux": (dims_m, traj["y"][:K].T, dict(units="A/m", long_name="flux variable gamma_k = i_k/h_k")),
-        "voltage": (dims_m, V.T, dict(units="V", long_name="coil voltage V_k (after the loop delay)")),
+        "voltage": (dims_m, V.T, dict(units="V", long_name="coil voltage V_k: the delayed command, saturated by the amplifier when magnet.voltage_limit_V is finite")),
         "current": (dims_m, i.T, dict(units="A", long_name="coil current i_k")),
         "magnet_force": (dims_m, G.T, dict(units="N", long_name="magnet force G_k (up on the vehicle)")),
         "body_accel_at_magnet": (dims_m, a_body.T, dict(units="m/s^2", long_name="car-body vertical acceleration above magnet k, eq 15")),

@@ -388,7 +388,9 @@ def assumptions(st: StabilityStudy) -> list[str]:
         f"{UNSTABLE_TOL:g} 1/s between speed steps of at most 5 km/h, bisected on speed to "
         "1e-3 km/h; two crossings within one step that cancel would be missed",
         "lock-up from the trim: the magnet force G = kappa0 gamma^2 falls to zero when the "
-        "current does; the model lets a reversed current attract (no chopper saturation)",
+        "current does; with the ideal amplifier (magnet.voltage_limit_V = inf, the default) the "
+        "model lets a reversed current attract; a finite limit makes the amplifier a "
+        "two-quadrant chopper whose current cannot reverse (docs/model.md s.10)",
         "verification runs on " + ("a rigid rail with a rigid run-out (the rail the approach "
         "linearisation sees)" if st.at == "approach" else "flexible girders all the way (the "
         "moving vehicle is not frozen at midspan: indicative)") + ", "

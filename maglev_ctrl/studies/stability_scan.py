@@ -146,7 +146,7 @@ class Scan:
 
     def _compute(self, v: float) -> Point:
         try:
-            pl = linearize(self.model, float(v), self.at, self.aero)
+            pl = linearize(self.model, float(v), self.at, aero=self.aero)
         except EquilibriumError as exc:
             return Point(v, None, "no_trim", ascii_text(exc))
         except MaglevError as exc:
@@ -346,7 +346,7 @@ def margins_vs_speed(params: prm.Parameters, speeds_kmh, *, gains: dict | None =
                      scan_step_kmh: float = 5.0) -> xr.Dataset:
     """Margins and closed-loop eigenvalues of the tuned loop at each speed (km/h).
 
-    At each speed: ``linearize(model, speed, at, aero)`` about that speed's trimmed
+    At each speed: ``linearize(model, speed, at, aero=aero)`` about that speed's trimmed
     equilibrium, the loop closed with ``gains`` (default ``params.controller`` kp, ki, kd;
     ``gains`` overrides any of them), :func:`~maglev_ctrl.design.margins.margins` (gm_lower,
     gm_upper, pm_deg, delay_margin_s, ms, max_real_eig) and the closed-loop eigenvalues

@@ -217,9 +217,9 @@ def _verify_lock_up(params: prm.Parameters, cs: CriticalSpeed, *, aero: bool, at
     note = ""
     if cs.kind == "force-zero" and ra["status"] == "ok":
         note = ("above, the run holds the trim with a reversed current in that magnet: the "
-                "model's force kappa0 gamma^2 still attracts with a negative current (no "
-                "chopper saturation), so it does not lock; a unipolar amplifier could not "
-                "supply it")
+                "model's force kappa0 gamma^2 still attracts with a negative current (the ideal "
+                "amplifier), so it does not lock; a two-quadrant chopper (a finite "
+                "magnet.voltage_limit_V) could not supply it")
     return dict(method="runs from the trim without rail irregularity (a static boundary: "
                        "only the steady load acts)",
                 below=rb, above=ra, confirmed=bool(ok_below and fails_above), note=note,
