@@ -211,7 +211,11 @@ def test_tune_workflow_and_report(tmp_path):
     # the verdict by its stated rules: 4 modes (3 + the re-check) destabilise the girder
     assert d["verdict"] == "failed" and "girder mode 4" in " ".join(d["verdict_reasons"])
     assert set(d["verdict_thresholds"]) == {"ms_max", "pm_min_deg", "gm_upper_min",
-                                            "gm_lower_max", "delay_margin_min_fraction"}
+                                            "gm_lower_max", "delay_margin_min_fraction",
+                                            "check_voltage_limit_V", "saturation_max_fraction"}
+    lim = d["nonlinear_check_limited"]                  # the same run, a 440 V amplifier
+    assert lim["voltage_limit_V"] == 440.0 and lim["voltage_peak_V"] <= 440.0 * (1 + 1e-9)
+    assert lim["saturated_fraction"] > 0.5 and "saturated" in " ".join(d["verdict_reasons"])
     assert [r["modes_per_span"] for r in d["modal_convergence"]] == [3, 4]
     assert d["modal_convergence"][1]["stability_changed"] is True
     for section in ("Verdict: **FAILED**", "## Over the girder", "## Modal convergence",
