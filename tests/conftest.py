@@ -17,11 +17,29 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+@pytest.fixture(scope="module")
+def model():
+    """The paper preset's model (a module may define its own ``model``)."""
+    from maglev_ctrl.physics.model import Model
+    from maglev_ctrl.physics.parameters import paper
+
+    return Model(paper())
+
+
+@pytest.fixture(scope="module")
+def plant(model):
+    """``model`` linearised at standstill on the rigid approach."""
+    from maglev_ctrl.design.linearise import linearize
+
+    return linearize(model, 0.0, "approach")
+
 
 #: two spans instead of twelve: every run of the paper geometry, ten times faster
 SHORT = "[guideway]\nn_spans = 2\n"

@@ -5,21 +5,9 @@ import math
 
 import control
 import numpy as np
-import pytest
 
 from maglev_ctrl.design.linearise import _mode_shapes_at, linearize
-from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import paper
-
-
-@pytest.fixture(scope="module")
-def model():
-    return Model(paper())
-
-
-@pytest.fixture(scope="module")
-def plant(model):
-    return linearize(model, 0.0, "approach")
 
 
 def test_linearisation_matches_finite_differences(model):

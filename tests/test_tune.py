@@ -19,16 +19,6 @@ from maglev_ctrl.design.tuning import tune
 
 
 @pytest.fixture(scope="module")
-def model():
-    return Model(paper())
-
-
-@pytest.fixture(scope="module")
-def plant(model):
-    return linearize(model, 0.0, "approach")
-
-
-@pytest.fixture(scope="module")
 def design(plant):
     up = ultimate_point(plant)
     return up, apply_rule("zn-pi", up.K_cr, up.T_cr)
