@@ -57,3 +57,33 @@ def test_quick_study_end_to_end(tmp_path):
     assert d["step_size"][0]["a_mid_max_departure"]["error"]["dt/4"] < 0.02
     ds = xr.open_dataset(tmp_path / "sweep.nc", engine="scipy")
     assert ds.a_v_max.attrs["units"] == "m/s^2" and int(ds.status.max()) == 0
+
+
+def test_excitation_speeds_and_fig7_peaks():
+    """k v / d = f_n for mode 3 of the preset (f3 = 9 f1 = 58.3 Hz, d = 3.125 m): 656, 328,
+    219 km/h; a synthetic Fig. 7 with peaks at 220 and 650 km/h dominated by mode 3 is read
+    back with those excitations, and a peak without a matching excitation has none."""
+    import math
+
+    from maglev_ctrl.studies.paper import excitation_speeds, fig7_peaks
+
+    P = paper()
+    g = P.guideway
+    f1 = math.pi / (2 * g.span_length_m ** 2) * math.sqrt(g.flexural_rigidity_Nm2 / g.mass_per_length_kg_m)
+    mode3 = {e["k"]: e["speed_kmh"] for e in excitation_speeds(P, 100, 700)
+             if e["mode"] == 3 and e["kind"] == "magnet passing"}
+    for k, v in mode3.items():
+        assert v == pytest.approx(3.6 * 9 * f1 * P.vehicle.magnet_spacing_m / k, rel=1e-12)
+    assert sorted(round(v) for v in mode3.values()) == [164, 219, 328, 656]
+    assert not any(e["mode"] % 2 == 0 for e in excitation_speeds(P, 0, 5000))  # midspan nodes
+    speeds = np.arange(100.0, 700.01, 10.0)
+    a = 1 + 5 * np.exp(-((speeds - 220) / 15) ** 2) + 10 * np.exp(-((speeds - 650) / 20) ** 2) \
+        + 3 * np.exp(-((speeds - 470) / 10) ** 2)
+    ds = xr.Dataset({"a_mid_max_departure": (("speed_kmh", "aero", "seed"), np.stack([a, a], 1)[..., None]),
+                     "a_mid_dominant_mode": (("speed_kmh", "aero", "seed"), np.full((len(speeds), 2, 1), 3.0))},
+                    coords=dict(speed_kmh=speeds, aero=["off", "on"], seed=[1]))
+    peaks = {p["speed_kmh"]: p for p in fig7_peaks(ds, P)}
+    assert set(peaks) == {220.0, 470.0, 650.0}
+    assert peaks[220.0]["excitation"]["formula"] == "3 v/d = f_3"
+    assert peaks[650.0]["excitation"]["formula"] == "1 v/d = f_3"
+    assert peaks[470.0]["excitation"] is None

@@ -311,18 +311,21 @@ def excitation_speeds(params: prm.Parameters, lo_kmh: float, hi_kmh: float,
 
 
 def fig7_peaks(ds: xr.Dataset, params: prm.Parameters, aero: str = "off") -> list[dict]:
-    """Fig. 7's peaks (local maxima of the departure girder's a_max over speed, ``aero``
-    off by default, seed mean) with the mode that dominates each (the run's modal
-    decomposition) and the excitation of that mode nearest the peak speed (within 10 %)."""
+    """Fig. 7's peaks (local maxima of the departure girder's a_max over speed with a
+    prominence of at least 8 % of their height, ``aero`` off by default, seed mean) with the
+    mode that dominates each (the run's modal decomposition) and the excitation of that mode
+    nearest the peak speed (within 10 %)."""
     da = _sel(ds, "a_mid_max_departure", aero)
     v, y = da.speed_kmh.values, da.values
     dom = (_sel(ds, "a_mid_dominant_mode", aero).values if "a_mid_dominant_mode" in ds
            else np.full(len(v), np.nan))
+    from scipy.signal import find_peaks
+
     exc = excitation_speeds(params, 0.0, 1e4)
     out = []
-    for i in range(1, len(v) - 1):
-        if not (y[i] > y[i - 1] and y[i] >= y[i + 1] and np.isfinite(y[i])):
-            continue
+    yy = np.where(np.isfinite(y), y, 0.0)
+    peaks, _ = find_peaks(yy, prominence=0.08 * yy)    # a peak stands out by 8 % of itself
+    for i in peaks:
         n = int(dom[i]) if np.isfinite(dom[i]) else None
         cand = [e for e in exc if e["mode"] == n and abs(e["speed_kmh"] / v[i] - 1) <= 0.1]
         best = min(cand, key=lambda e: abs(e["speed_kmh"] - v[i]), default=None)
