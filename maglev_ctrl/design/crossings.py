@@ -2,11 +2,18 @@
 
 The ultimate-gain experiment: close the named loop with a proportional gain k only and sweep
 k. Every gain at which a closed-loop eigenvalue crosses the imaginary axis is found from the
-closed-loop eigenvalues themselves (a log-spaced sweep, then bisection on the number of
-right-half-plane eigenvalues), classified as stabilising or destabilising, and checked in
+closed-loop eigenvalues themselves, classified as stabilising or destabilising, and checked in
 the frequency domain (``det(I - k G(j w)) = 0``). The stable gain windows follow; K_cr is the
 upper end of the window the design lives in and T_cr = 2 pi / w there. ``control.margin``
 returns one crossing and, on this plant, the wrong one (physics-notes s.4).
+
+Crossings are found on each eigenvalue, not on the number of unstable ones: a log-spaced
+sweep, each eigenvalue followed from one gain to the next (minimum-distance assignment), the
+step split where that assignment could confuse eigenvalues near the axis or a real part has
+an extremum near the axis between samples, then every sign change of a followed real part
+solved for its gain (``brentq``). Two crossings inside one step of the sweep are two
+crossings, however close (down to ``RESOLUTION_RTOL``); counting unstable eigenvalues merges
+them, or loses a pair that enters and leaves between two samples (physics-notes s.7).
 
 Rules (K_u = K_cr, T_u = T_cr; Ki = Kp / Ti, Kd = Kp Td):
 
@@ -31,14 +38,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, linear_sum_assignment
 
 from ..errors import MaglevError
 from .linearise import LinearPlant
 from .loop import Loop, closed_loop_eigenvalues, loop_frequency_response
 
-__all__ = ["RULES", "UNSTABLE_TOL", "Crossing", "UltimatePoint", "gain_sweep", "ultimate_point",
-           "apply_rule"]
+__all__ = ["RULES", "UNSTABLE_TOL", "RESOLUTION_RTOL", "Crossing", "UltimatePoint", "gain_sweep",
+           "ultimate_point", "apply_rule"]
 
 RULES = {
     "zn-p": (0.5, None, None),
@@ -53,7 +60,14 @@ RULES = {
 
 #: a closed-loop eigenvalue counts as unstable when its real part exceeds this (1/s)
 UNSTABLE_TOL = 1e-7
+#: crossings closer than this (relative, in gain) at the same frequency and in the same
+#: direction are one crossing of a multiple eigenvalue (the magnets' symmetric modes)
+RESOLUTION_RTOL = 1e-9
 
+_MIN_STEP_RTOL = 1e-12   # no step of the sweep is split below this width (relative, in gain)
+_TWIN_RTOL = 1e-9        # eigenvalues this close (relative) at both ends of a step: one multiple
+_NEAR = 3.0              # eigenvalues within _NEAR x their motion over a step can be confused
+_MAX_ROUNDS = 60         # rounds of the search for excursions between samples
 
 
 def _n_unstable(ev: np.ndarray) -> int:
@@ -88,6 +102,15 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
     ``eig_fun(k) -> eigenvalues`` may replace the plant/loop (used for textbook plants).
     Returns ``(crossings, windows, sweep)`` with windows ``(k_lo, k_hi)`` (``k_lo = 0`` when
     the loop is stable for vanishing gain, ``k_hi = inf`` when stable up to ``k_max``).
+
+    The sweep is log-spaced, ``per_decade`` gains a decade; each closed-loop eigenvalue is
+    followed along it (:class:`_Branches`) and every gain where a followed eigenvalue's real
+    part changes sign is one crossing, solved to the axis (``Re = 0``) by ``brentq``;
+    eigenvalues crossing at the same gain and frequency (within ``RESOLUTION_RTOL``) are one
+    crossing of a multiple eigenvalue. ``sweep``: ``gains``, ``counts`` (eigenvalues with
+    ``Re > UNSTABLE_TOL``) and ``eigenvalues`` on the log grid; ``tracked_gains`` and
+    ``branches`` (``branches[i, j]``: eigenvalue j followed to ``tracked_gains[i]``) on the
+    grid refined where crossings are close.
     """
     if eig_fun is None:
         def eig_fun(k):
@@ -96,51 +119,337 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
     ks = np.logspace(math.log10(k_min), math.log10(k_max), n)
     eigs = [eig_fun(k) for k in ks]
     counts = np.array([_n_unstable(e) for e in eigs])
-    crossings = []
-    for i in np.nonzero(np.diff(counts))[0]:
-        lo, hi = ks[i], ks[i + 1]
-        c_lo = counts[i]
-        for _ in range(60):
-            mid = math.sqrt(lo * hi)
-            if _n_unstable(eig_fun(mid)) == c_lo:
-                lo = mid
-            else:
-                hi = mid
-            if hi / lo - 1 < 1e-10:
-                break
-        k = math.sqrt(lo * hi)
-        # refine to the exact axis crossing: the real part of the eigenvalue that crosses
-        m = min(int(c_lo), int(counts[i + 1]))
-
-        def re_m(kk, m=m):
-            return float(np.sort(eig_fun(kk).real)[::-1][m])
-
-        a_, b_ = ks[i], ks[i + 1]
-        ga, gb = re_m(a_), re_m(b_)
-        if ga * gb < 0:
-            k = brentq(re_m, a_, b_, xtol=1e-14 * b_, rtol=1e-13, maxiter=200)
-        ev = eig_fun(k)
-        # the eigenvalue nearest the axis among those that moved across
-        j = int(np.argmin(np.abs(ev.real)))
-        omega = float(abs(ev[j].imag))
-        n_after = int(counts[i + 1])
-        crossings.append(Crossing(k, omega, "stabilising" if n_after < c_lo else "destabilising",
-                                  int(c_lo), n_after))
-    windows = []
-    start = 0.0 if counts[0] == 0 else None
-    for i in range(1, len(ks)):
-        if counts[i - 1] > 0 and counts[i] == 0:
-            start = next(c.gain for c in crossings if c.gain >= ks[i - 1])
-        if counts[i - 1] == 0 and counts[i] > 0 and start is not None:
-            windows.append((start, next(c.gain for c in crossings if c.gain >= ks[i - 1])))
-            start = None
-    if counts[-1] == 0 and start is not None:
-        windows.append((start, math.inf))
-    sweep = dict(gains=ks, counts=counts, eigenvalues=eigs)
+    track = _Branches(eig_fun, ks, eigs)
+    track.resolve_excursions()
+    track.isolate_crossings()
+    crossings = _crossings(track.events(), int(counts[0]))
+    windows = _windows(crossings, int(counts[0]))
+    tracked_gains, branches = track.branches()
+    sweep = dict(gains=ks, counts=counts, eigenvalues=eigs, tracked_gains=tracked_gains,
+                 branches=branches)
     if plant is not None:
         for c in crossings:
             c.freq_residual = _frequency_check(plant, loop, c)
     return crossings, windows, sweep
+
+
+def _link(La: np.ndarray, pred: np.ndarray, Lb: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Which eigenvalue of ``Lb`` continues each branch (``La`` at the last node, ``pred``
+    predicted at this one): ``Lb[perm[j]]`` continues branch j, the assignment of least total
+    distance to the predictions; and whether that can be wrong where it matters.
+
+    It can be wrong where two branches' predictions or assigned eigenvalues lie within
+    ``_NEAR`` times their prediction errors of each other; it matters where they are not all
+    on one side of the axis (``Re > UNSTABLE_TOL``) at both ends: a swap could then add, hide
+    or move a crossing. Branches equal to ``_TWIN_RTOL`` at both ends (a multiple eigenvalue)
+    are interchangeable.
+    """
+    _, perm = linear_sum_assignment(np.abs(pred[:, None] - Lb[None, :]))
+    Lm = Lb[perm]
+    sa, sb = La.real > UNSTABLE_TOL, Lm.real > UNSTABLE_TOL
+    rows = np.nonzero((sa != sb) | (sa & sb))[0]       # one of each pair that matters
+    if not len(rows):
+        return perm, False
+    e = _NEAR * np.abs(Lm - pred)
+    E = np.maximum(e[rows, None], e[None, :])
+    dB = np.abs(Lm[rows, None] - Lm[None, :])
+    dA = np.abs(La[rows, None] - La[None, :])
+    tw = _TWIN_RTOL * (1.0 + np.abs(La[rows, None]))
+    confusable = (np.minimum(np.abs(pred[rows, None] - pred[None, :]), dB) < E) & ~(
+        (dA <= tw) & (dB <= tw))
+    one_side = ((sa[rows, None] == sa[None, :]) & (sb[rows, None] == sb[None, :])
+                & (sa[rows, None] == sb[rows, None]))
+    return perm, bool(np.any(confusable & ~one_side))
+
+
+class _Branches:
+    """The closed-loop eigenvalues followed along the sweep as branches: per node the gain,
+    the eigenvalues in branch order and their velocities ``d lambda / d ln k`` (secant of the
+    last step). Each new node is assigned by :func:`_link` to the branches' linear
+    predictions, so eigenvalues whose paths cross are told apart (their distance shrinks
+    with the step, the prediction error with its square); a step whose assignment is
+    ambiguous is split at its geometric mean until it is not (or narrower than
+    ``_MIN_STEP_RTOL``)."""
+
+    def __init__(self, eig_fun, ks, eigs):
+        self.eig_fun = eig_fun
+        L0 = np.asarray(eigs[0], complex)
+        self.k, self.L, self.v = [float(ks[0])], [L0], [np.zeros_like(L0)]
+        for k, e in zip(ks[1:], eigs[1:]):
+            self._extend(self.k, self.L, self.v, float(k), np.asarray(e, complex))
+
+    def _extend(self, ks: list, Ls: list, vs: list, k: float, L: np.ndarray) -> None:
+        """Append the node (k, eigenvalues ``L`` in any order) to the chain (ks, Ls, vs)."""
+        ka, La, va = ks[-1], Ls[-1], vs[-1]
+        h = math.log(k / ka)
+        perm, ambiguous = _link(La, La + va * h, L)
+        if ambiguous and k / ka - 1.0 > _MIN_STEP_RTOL:
+            m = math.sqrt(ka * k)
+            self._extend(ks, Ls, vs, m, np.asarray(self.eig_fun(m), complex))
+            self._extend(ks, Ls, vs, k, L)
+            return
+        Lb = L[perm]
+        ks.append(k)
+        Ls.append(Lb)
+        vs.append((Lb - La) / h if h > 1e-9 else va)     # below, round-off would dominate
+
+    def insert(self, i: int, k: float) -> None:
+        """Insert a node at gain k inside step i and follow the branches from node i again,
+        until the labels and velocities are the old ones (renamed); the nodes after keep
+        theirs, renamed the same way."""
+        ks, Ls, vs = [self.k[i]], [self.L[i]], [self.v[i]]
+        self._extend(ks, Ls, vs, k, np.asarray(self.eig_fun(k), complex))
+        j, sigma = i + 1, None
+        while j < len(self.k):
+            n = len(ks)
+            self._extend(ks, Ls, vs, self.k[j], self.L[j])
+            if sigma is not None and len(ks) == n + 1 and np.all(
+                    np.abs(Ls[-1] - self.L[j][sigma]) <= _TWIN_RTOL * (1.0 + np.abs(Ls[-1]))):
+                break                            # node j and its velocity: the old ones, renamed
+            sigma = linear_sum_assignment(np.abs(Ls[-1][:, None] - self.L[j][None, :]))[1]
+            j += 1
+        self.k[i:j + 1], self.L[i:j + 1], self.v[i:j + 1] = ks, Ls, vs
+        if sigma is not None and not np.array_equal(sigma, np.arange(len(sigma))):
+            for r in range(i + len(ks), len(self.k)):
+                self.L[r], self.v[r] = self.L[r][sigma], self.v[r][sigma]
+
+    def branches(self) -> tuple[np.ndarray, np.ndarray]:
+        """(gains, eigenvalues ``[node, branch]``)."""
+        return np.array(self.k), np.array(self.L)
+
+    def resolve_excursions(self) -> None:
+        """Split the steps where a real part may reach the axis between samples without
+        changing sign at them (:func:`_excursion_steps`), until none is left: an eigenvalue
+        that enters the right half-plane and leaves it again between two samples is then
+        sampled inside."""
+        for _ in range(_MAX_ROUNDS):
+            k, B = self.branches()
+            steps = [i for i in _excursion_steps(k, B)
+                     if k[i + 1] / k[i] - 1.0 > _MIN_STEP_RTOL]
+            if not steps:
+                return
+            for i in sorted(steps, reverse=True):
+                self.insert(i, math.sqrt(self.k[i] * self.k[i + 1]))
+
+    def isolate_crossings(self) -> None:
+        """Split each step where a branch's real part changes sign until the branch is
+        isolated there: every other branch stays farther from it than ``_NEAR`` times the
+        step's prediction errors, so that following it by linear interpolation inside the
+        step (:meth:`_root`) cannot pick another eigenvalue."""
+        for _ in range(_MAX_ROUNDS):
+            k, B = self.branches()
+            S = B.real > UNSTABLE_TOL
+            steps = set()
+            for i, j in zip(*np.nonzero(S[1:] != S[:-1])):
+                lo, hi, _ = _bracket(B[:, j].real, int(i), bool(S[i + 1, j]))
+                steps |= {s for s in range(lo, hi) if k[s + 1] / k[s] - 1.0 > _MIN_STEP_RTOL
+                          and not self._isolated(s, j)}
+            if not steps:
+                return
+            for i in sorted(steps, reverse=True):
+                self.insert(i, math.sqrt(self.k[i] * self.k[i + 1]))
+
+    def _isolated(self, i: int, j: int) -> bool:
+        """Branch j over step i: its least distance to any other branch (both moving linearly
+        over the step) against ``_NEAR`` times the larger prediction error of the two."""
+        La, Lb = self.L[i], self.L[i + 1]
+        err = _NEAR * np.abs(Lb - La - self.v[i] * math.log(self.k[i + 1] / self.k[i]))
+        da, db = La[j] - La, Lb[j] - Lb
+        dd = db - da
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(np.where(dd != 0, -(np.conj(da) * dd).real / np.abs(dd) ** 2, 0.0), 0, 1)
+        gap = np.abs(da + t * dd)
+        tw = _TWIN_RTOL * (1.0 + abs(La[j]))
+        other = ~((np.abs(da) <= tw) & (np.abs(db) <= tw))          # not itself, not a twin
+        return bool(np.all(gap[other] > np.maximum(err[other], err[j])))
+
+    def events(self) -> list[tuple[float, bool, complex]]:
+        """Every change of a branch's real part across ``UNSTABLE_TOL`` between nodes, as
+        (gain where it crosses the axis, destabilising, eigenvalue there)."""
+        k, B = self.branches()
+        S = B.real > UNSTABLE_TOL
+        out, solved = [], {}
+        for i, j in zip(*np.nonzero(S[1:] != S[:-1])):
+            up = bool(S[i + 1, j])
+            ends = (B[i, j], B[i + 1, j])
+            same = next((key for key in solved.get(i, {})
+                         if _same(ends, key) or _same(ends, tuple(np.conj(key)))), None)
+            if same is None:
+                gain, lam = self._root(k, B[:, j], i, up)
+                solved.setdefault(i, {})[ends] = (gain, lam)
+            else:                                # its conjugate or a twin: the same crossing
+                gain, lam = solved[i][same]
+            out.append((gain, up, lam))
+        return out
+
+    def _root(self, k: np.ndarray, b: np.ndarray, i: int, up: bool) -> tuple[float, complex]:
+        """Where branch ``b`` crosses the axis near step i (``brentq``), and its eigenvalue."""
+        lo, hi, level = _bracket(b.real, i, up)
+        x, bb = np.log(k[lo:hi + 1]), b[lo:hi + 1]
+
+        def follow(kk):
+            xx = math.log(kk)
+            s = min(max(int(np.searchsorted(x, xx)) - 1, 0), len(x) - 2)
+            pred = bb[s] + (xx - x[s]) / (x[s + 1] - x[s]) * (bb[s + 1] - bb[s])
+            ev = np.asarray(self.eig_fun(kk))
+            return complex(ev[np.argmin(np.abs(ev - pred))])
+
+        gain = brentq(lambda kk: follow(kk).real - level, k[lo], k[hi], xtol=1e-14 * k[hi],
+                      rtol=1e-13, maxiter=200)
+        return gain, follow(gain)
+
+
+def _bracket(re: np.ndarray, i: int, up: bool) -> tuple[int, int, float]:
+    """Nodes (lo, hi) around the step i where a branch's real parts ``re`` pass
+    ``UNSTABLE_TOL`` (upwards if ``up``) between which they pass zero, and that level (0); the
+    stable side of the step may lie in (0, UNSTABLE_TOL], so lo / hi move out past such nodes.
+    A branch that never reaches zero there: the step and ``UNSTABLE_TOL`` itself."""
+    lo, hi = i, i + 1
+    while up and lo > 0 and 0.0 < re[lo] <= UNSTABLE_TOL:
+        lo -= 1
+    while not up and hi < len(re) - 1 and 0.0 < re[hi] <= UNSTABLE_TOL:
+        hi += 1
+    if re[lo] * re[hi] > 0:
+        return i, i + 1, UNSTABLE_TOL
+    return lo, hi, 0.0
+
+
+def _same(a: tuple, b: tuple) -> bool:
+    """The same eigenvalue (to ``_TWIN_RTOL``) at both ends of a step."""
+    return all(abs(x - y) <= _TWIN_RTOL * (1.0 + abs(x)) for x, y in zip(a, b))
+
+
+def _excursion_steps(k: np.ndarray, B: np.ndarray) -> list[int]:
+    """Steps to split where a branch's ``f = Re - UNSTABLE_TOL`` (``B[node, branch]``: the
+    eigenvalues) may reach zero between samples without changing sign at them:
+    :func:`_peak_steps` (smooth extrema), :func:`_secant_steps` (kinked ones) and
+    :func:`_collision_steps` (a complex pair turning into two real eigenvalues, or back)."""
+    f = B.real - UNSTABLE_TOL
+    x = np.log(k)
+    return sorted(set(_peak_steps(x, f)) | set(_secant_steps(x, f)) | set(_collision_steps(B, f)))
+
+
+def _peak_steps(x: np.ndarray, f: np.ndarray) -> list[int]:
+    """Around each interior node where ``f`` is a sampled maximum below zero (minimum above)
+    and the parabola through it and its two neighbours (in ``x`` = log gain), widened by the
+    larger of the two sampled differences, reaches zero: both steps, or of two unequal ones
+    only the wider (more than twice)."""
+    f0, f1, f2 = f[:-2], f[1:-1], f[2:]
+    peak = (f1 < 0) & (f1 >= f0) & (f1 >= f2)
+    dip = (f1 > 0) & (f1 <= f0) & (f1 <= f2)
+    rows, cols = np.nonzero(peak | dip)
+    if not len(rows):
+        return []
+    h0, h1 = x[rows + 1] - x[rows], x[rows + 2] - x[rows + 1]
+    a, m, c = f0[rows, cols], f1[rows, cols], f2[rows, cols]
+    s0, s1 = (m - a) / h0, (c - m) / h1
+    curv = (s1 - s0) / (h0 + h1)                 # f(t) = m + slope t + curv t^2, t = x - x_mid
+    slope = s0 + curv * h0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(curv != 0, -slope / (2 * curv), 0.0)
+    t = np.clip(t, -h0, h1)
+    vertex = m + slope * t + curv * t * t
+    band = np.maximum(np.abs(a - m), np.abs(c - m))
+    flag = np.where(peak[rows, cols], vertex + band > 0, vertex - band < 0)
+    steps = set()
+    for r, w0, w1 in zip(rows[flag], h0[flag], h1[flag]):
+        if w0 <= 2 * w1:
+            steps.add(int(r) + 1)
+        if w1 <= 2 * w0:
+            steps.add(int(r))
+    return sorted(steps)
+
+
+def _secant_steps(x: np.ndarray, f: np.ndarray) -> list[int]:
+    """Steps i (``f`` of one sign at both ends) into which ``f`` runs towards zero from both
+    sides and where the secants of the two neighbouring steps, extended into it, meet at or
+    beyond zero (for a concave peak they bound it from above)."""
+    if len(x) < 4:
+        return []
+    fl, fa, fb, fr = f[:-3], f[1:-2], f[2:-1], f[3:]
+    xl, xa, xb, xr = (v[:, None] for v in (x[:-3], x[1:-2], x[2:-1], x[3:]))
+    sl, sr = (fa - fl) / (xa - xl), (fr - fb) / (xb - xr)    # slopes into the step from each side
+    below = (fa < 0) & (fb < 0) & (sl > 0) & (sr > 0)
+    above = (fa > 0) & (fb > 0) & (sl < 0) & (sr < 0)
+    rows, cols = np.nonzero(below | above)
+    if not len(rows):
+        return []
+    a, b, sa, sb = fa[rows, cols], fb[rows, cols], sl[rows, cols], sr[rows, cols]
+    h = (xb - xa)[rows, 0]
+    t = np.clip((b - a + sb * h) / (sa + sb), 0.0, h)        # a + sa t = b + sb (h - t)
+    meet = np.where(below[rows, cols], np.minimum(a + sa * t, b + sb * (h - t)),
+                    np.maximum(a + sa * t, b + sb * (h - t)))
+    flag = np.where(below[rows, cols], meet >= 0, meet <= 0)
+    return sorted({int(r) + 1 for r in rows[flag]})
+
+
+def _collision_steps(B: np.ndarray, f: np.ndarray) -> list[int]:
+    """Steps at a collision of a complex pair on the real axis (it is a pair at one end of
+    step i, two real eigenvalues at the other: steps i - 1, i, i + 1) where the pair's ``f``
+    has one sign at both ends but could reach zero inside: there they are m +- sqrt(q),
+    sqrt(q) at most half their larger separation as real eigenvalues at the two ends, so the
+    bound is their extreme ``f`` plus that half (a real eigenvalue shooting towards the axis
+    from the collision). Real: ``|Im| <= _TWIN_RTOL |lambda|`` (multiple real eigenvalues
+    come out of the eigensolver as pairs that close)."""
+    real = np.abs(B.imag) <= _TWIN_RTOL * (1.0 + np.abs(B))
+    steps = set()
+    for i in np.nonzero(real[1:].sum(axis=1) != real[:-1].sum(axis=1))[0]:
+        for j in np.nonzero(real[i] != real[i + 1])[0]:
+            c = i + 1 if real[i, j] else i                 # the complex end: find the partner
+            l = int(np.argmin(np.abs(B[c] - np.conj(B[c, j]))))
+            if l <= j and real[i, l] != real[i + 1, l]:
+                continue                                   # the pair, seen from its partner
+            for s in range(max(i - 1, 0), min(i + 2, len(B) - 1)):
+                ff = f[s:s + 2, [j, l]]
+                if not (np.all(ff < 0) or np.all(ff > 0)):
+                    continue                               # a sign change: an event
+                half = max((abs(B[n, j] - B[n, l]) / 2 for n in (s, s + 1) if real[n, j]),
+                           default=0.0)
+                if (ff.max() + half > 0) if ff.max() < 0 else (ff.min() - half < 0):
+                    steps.add(s)
+    return sorted(steps)
+
+
+def _crossings(events: list, n0: int) -> list[Crossing]:
+    """Crossings from branch events: the events of one gain and frequency (to
+    ``RESOLUTION_RTOL``, 1e-6 relative in frequency) are one crossing, counted once per
+    eigenvalue, a destabilising and a stabilising one cancelling (two eigenvalues that close
+    are not told apart: a swap of the two is no crossing); ``n0``: unstable eigenvalues at the
+    bottom of the sweep."""
+    groups = []
+    for gain, up, lam in sorted(events, key=lambda e: (e[0], not e[1])):
+        w = abs(lam.imag)
+        g = next((g for g in reversed(groups[-8:]) if abs(gain - g[0]) <= RESOLUTION_RTOL * gain
+                  and abs(w - g[1]) <= 1e-6 * (1.0 + w)), None)
+        if g is None:
+            groups.append([gain, w, 1 if up else -1])
+        else:
+            g[2] += 1 if up else -1
+    out, n = [], n0
+    for gain, w, net in groups:
+        if net == 0:
+            continue
+        up, mult = net > 0, abs(net)
+        after = n + mult if up else n - mult
+        out.append(Crossing(float(gain), float(w), "destabilising" if up else "stabilising",
+                            n, after))
+        n = after
+    return out
+
+
+def _windows(crossings: list[Crossing], n0: int) -> list[tuple]:
+    """The stable windows ``(k_lo, k_hi)`` between the crossings (``n0``: unstable eigenvalues
+    at the bottom of the sweep)."""
+    windows, start = [], (0.0 if n0 == 0 else None)
+    for c in crossings:
+        if c.n_before > 0 and c.n_after == 0:
+            start = c.gain
+        elif c.n_before == 0 and c.n_after > 0 and start is not None:
+            windows.append((start, c.gain))
+            start = None
+    if start is not None and (crossings[-1].n_after if crossings else n0) == 0:
+        windows.append((start, math.inf))
+    return windows
 
 
 def _frequency_check(plant: LinearPlant, loop: Loop, c: Crossing) -> float:

@@ -1,0 +1,292 @@
+"""Stability-boundary crossings of the P-gain sweep, however close: every crossing of the
+default loop confirmed by closed-loop eigenvalues either side and, independently, by the
+characteristic loci of the plant; textbook loops with two crossings inside one step of the
+sweep against their closed forms (tune/Z-N workflow itself: tests/test_tune.py)."""
+
+import math
+
+import control
+import numpy as np
+import pytest
+from scipy.optimize import brentq, linear_sum_assignment
+
+from maglev_ctrl.design.crossings import UNSTABLE_TOL, gain_sweep, ultimate_point
+from maglev_ctrl.design.linearise import LinearPlant, linearize
+from maglev_ctrl.design.loop import Loop, closed_loop_eigenvalues, loop_frequency_response
+from maglev_ctrl.physics.model import Model
+from maglev_ctrl.physics.parameters import paper
+
+#: the crossings of the default loop (tune: paper preset, standstill, rigid approach), V m/A.
+#: The pairs 0.05929 / 0.05933, 1.6049 / 1.6091, 125.00 / 125.07 and 1262.51 / 1262.57 lie
+#: inside one step of the 200-per-decade sweep (1.2 %); 129.29 and 1266.54 are six pairs of
+#: the magnets' symmetric flux modes at once, 0.0552 two real eigenvalues (heave, pitch).
+DEFAULT_GAINS = [0.055187638, 0.059287340, 0.059326733, 1.6049055, 1.6091032, 125.00176,
+                 125.06993, 129.29159, 1262.5107, 1262.5708, 1266.5426]
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return linearize(Model(paper()), 0.0, "approach")
+
+
+@pytest.fixture(scope="module")
+def up(plant):
+    return ultimate_point(plant)
+
+
+def _n_rhp(plant, k: float) -> int:
+    return int(np.sum(closed_loop_eigenvalues(plant, Loop(), k).real > UNSTABLE_TOL))
+
+
+def test_default_loop_every_crossing_confirmed_by_eigenvalues(plant, up):
+    """All 11 crossings (the physics-notes audit named 8: it missed 0.05933 and 1262.57), each
+    one confirmed by the closed-loop eigenvalues at gain (1 -+ 1e-6): the number of unstable
+    ones changes there by the crossing's count, in the direction of its kind; between
+    crossings the count is the one the crossings imply."""
+    gains = [c.gain for c in up.crossings]
+    assert gains == pytest.approx(DEFAULT_GAINS, rel=2e-7)
+    assert min(b / a - 1 for a, b in zip(gains, gains[1:])) > 4e-5   # > 1e-6 apart, clearly
+    for c in up.crossings:
+        below, above = _n_rhp(plant, c.gain * (1 - 1e-6)), _n_rhp(plant, c.gain * (1 + 1e-6))
+        assert (below, above) == (c.n_before, c.n_after)
+        assert np.sign(above - below) == (1 if c.kind == "destabilising" else -1)
+        assert c.freq_residual < 1e-9                 # det(I - k G(jw)) = 0 there
+    for a, b in zip(up.crossings, up.crossings[1:]):
+        assert a.n_after == b.n_before == _n_rhp(plant, math.sqrt(a.gain * b.gain))
+    assert _n_rhp(plant, 1e-4) == up.crossings[0].n_before
+    assert _n_rhp(plant, 1e5) == up.crossings[-1].n_after
+
+
+def test_default_loop_ultimate_point_unchanged(up):
+    """K_cr, T_cr and the stable windows are the ones the count-based sweep found (its
+    crossings bounding the windows were well separated): identical to round-off."""
+    assert up.applicable
+    assert up.K_cr == pytest.approx(125.00176212443195, rel=1e-12)
+    assert up.T_cr == pytest.approx(8.267078859357069e-3, rel=1e-12)
+    assert up.windows == [pytest.approx((0.055187637969, 0.059287339964), rel=1e-10),
+                          pytest.approx((1.609103172209, 125.001762124432), rel=1e-10)]
+
+
+def _loci_crossings(plant, w_lo=1e-2, w_hi=1e6, per_decade=400):
+    """(k, w, multiplicity 1) where a characteristic locus mu(w) of P(jw) (the loop's frequency
+    response at unit gain) crosses the positive real axis: det(I - k P(jw)) = 0, k = 1/mu, a
+    closed-loop eigenvalue at jw. The loci are followed by least-distance assignment on a log
+    grid in w; a step is bisected while two loci that could be confused are near the axis."""
+
+    def mu(w):
+        return np.linalg.eigvals(loop_frequency_response(plant, Loop(), np.atleast_1d(w), 1.0))
+
+    ws = np.logspace(math.log10(w_lo), math.log10(w_hi),
+                     int(per_decade * math.log10(w_hi / w_lo)) + 1)
+    M = mu(ws)
+    out = []
+    stack = [(ws[i], M[i], ws[i + 1], M[i + 1]) for i in range(len(ws) - 1)]
+    while stack:
+        a, Ma, b, Mb = stack.pop()
+        Mb = Mb[linear_sum_assignment(np.abs(Ma[:, None] - Mb[None, :]))[1]]
+        d = 3 * np.abs(Mb - Ma)
+        D = np.minimum(np.abs(Ma[:, None] - Ma[None, :]), np.abs(Mb[:, None] - Mb[None, :]))
+        same = np.maximum(np.abs(Ma[:, None] - Ma[None, :]), np.abs(Mb[:, None] - Mb[None, :]))
+        same = same <= 1e-9 * np.abs(Ma)[:, None]
+        axis = (np.minimum(np.abs(Ma.imag), np.abs(Mb.imag)) < d) | (Ma.imag * Mb.imag <= 0)
+        confused = (D < np.maximum(d[:, None], d[None, :])) & ~same & axis[:, None]
+        np.fill_diagonal(confused, False)
+        if confused.any() and b / a - 1 > 1e-12:
+            m = math.sqrt(a * b)
+            Mm = mu(m)[0]
+            stack += [(a, Ma, m, Mm), (m, Mm, b, Mb)]
+            continue
+        for i in np.nonzero((Ma.imag * Mb.imag < 0) & (Ma.real > 0) & (Mb.real > 0))[0]:
+            def locus(w, i=i, a=a, b=b, Ma=Ma, Mb=Mb):
+                t = math.log(w / a) / math.log(b / a)
+                m = mu(w)[0]
+                return m[np.argmin(np.abs(m - (Ma[i] + t * (Mb[i] - Ma[i]))))]
+            w = brentq(lambda w: locus(w).imag, a, b, xtol=1e-13 * b)
+            out.append((1.0 / locus(w).real, w))
+    return sorted(out)
+
+
+def test_default_loop_crossings_are_the_characteristic_loci_crossings(plant, up):
+    """Independently of the eigenvalue sweep: the gains where a characteristic locus of the
+    plant crosses the positive real axis (complex crossings, one locus per eigenvalue pair),
+    and 1/mu for the real positive eigenvalues mu of P(0) (real crossings), with k in the
+    sweep's range, are the crossings found, each as many times as eigenvalues cross."""
+    loci = [k for k, w in _loci_crossings(plant) if 1e-4 < k < 1e5]
+    P0 = np.linalg.eigvals(plant.Ce @ np.linalg.solve(-plant.A, plant.B))
+    real = [1.0 / m.real for m in P0 if abs(m.imag) < 1e-12 and 1e-4 < 1.0 / m.real < 1e5]
+    expected = []
+    for c in up.crossings:
+        n = abs(c.n_after - c.n_before)
+        expected += [c.gain] * (n if c.omega == 0 else n // 2)
+    assert sorted(loci + real) == pytest.approx(expected, rel=1e-9)
+    assert len(expected) == 2 + 2 + 2 + 2 + 6 + 2 + 6
+
+
+# ---- textbook loops with two crossings inside one step of the sweep --------------------------
+
+def _plant(*loops) -> LinearPlant:
+    """Independent SISO loops (num, den) side by side, each closed as den + k num = 0 (negative
+    feedback, as tests/test_tune.py: _siso), with a common gain: a LinearPlant with K loops."""
+    sys = control.ss(control.tf(*loops[0]))
+    for num, den in loops[1:]:
+        sys = control.append(sys, control.ss(control.tf(num, den)))
+    sys = control.ss(sys.A, sys.B, -np.asarray(sys.C), -np.asarray(sys.D))
+    n, K = sys.nstates, len(loops)
+    return LinearPlant(sys, [f"x{i}" for i in range(n)], [f"u{i}" for i in range(K)],
+                       [f"e{i}" for i in range(K)], np.zeros(n), {}, 0.0, "approach", False, K)
+
+
+def _exact(num, den, k_min=1e-4, k_max=1e5) -> list[tuple]:
+    """Every crossing of den(s) + k num(s) = 0 in closed form: s = j w with k = -den/num real
+    positive, i.e. the real roots w >= 0 of Im(den(jw) conj(num(jw))); direction: the sign of
+    Re ds/dk = Re(-num / (den' + k num')). Returns (k, w, +1 destabilising / -1, count)."""
+    def in_w(c):
+        c = np.atleast_1d(np.asarray(c, float))
+        return np.array([c[i] * 1j ** (len(c) - 1 - i) for i in range(len(c))])
+    im = np.trim_zeros(np.polymul(in_w(den), np.conj(in_w(num))).imag, "f")
+    roots = np.roots(im) if len(im) > 1 else []
+    out = []
+    for w in {0.0} | {float(r.real) for r in roots if abs(r.imag) < 1e-9 * abs(r) and r.real > 0}:
+        s, q = 1j * w, np.polyval(num, 1j * w)
+        k = -np.polyval(den, s) / q
+        if abs(k.imag) <= 1e-9 * abs(k) and k_min < k.real < k_max:
+            ds = -q / (np.polyval(np.polyder(den), s) + k.real * np.polyval(np.polyder(num), s))
+            out.append((k.real, w, int(np.sign(ds.real)), 1 if w == 0 else 2))
+    return sorted(out)
+
+
+def _found(crossings) -> list[tuple]:
+    return [(c.gain, c.omega, 1 if c.kind == "destabilising" else -1, abs(c.n_after - c.n_before))
+            for c in crossings]
+
+
+def _check(loops, crossings):
+    """The sweep's crossings are the closed-form ones of the loops (gain to 1e-9, omega to
+    1e-9, direction and count exactly), and its counts follow them."""
+    exact = sorted(sum((_exact(*lp) for lp in loops), []))
+    found = _found(crossings)
+    assert [f[2:] for f in found] == [e[2:] for e in exact]
+    assert [f[0] for f in found] == pytest.approx([e[0] for e in exact], rel=1e-9)
+    assert [f[1] for f in found] == pytest.approx([e[1] for e in exact], rel=1e-9, abs=1e-9)
+    for a, b in zip(crossings, crossings[1:]):
+        assert a.n_after == b.n_before
+
+
+def _one_step(sweep, k_lo, k_hi) -> tuple[int, int]:
+    """The sweep's grid counts on either side of [k_lo, k_hi], asserting the interval lies
+    inside one step of the grid: what a detector counting unstable eigenvalues sees."""
+    ks = sweep["gains"]
+    i = int(np.searchsorted(ks, k_lo)) - 1
+    assert ks[i] < k_lo < k_hi < ks[i + 1]
+    return int(sweep["counts"][i]), int(sweep["counts"][i + 1])
+
+
+def test_two_destabilising_pairs_inside_one_step_are_two_crossings():
+    """(s+1)^3 + 8 k / 8 and (s/2+1)^3 + k / (8 c): Routh K_u = 8 (w = sqrt 3) and 8 c
+    (w = 2 sqrt 3), c = 1.0005: the grid count jumps 0 -> 4 in one step, so counting reports
+    one crossing; both are found, each with its frequency."""
+    c = 1.0005
+    loops = [([1.0], [1, 3, 3, 1]), ([1 / c], [1 / 8, 3 / 4, 3 / 2, 1])]
+    crossings, windows, sweep = gain_sweep(_plant(*loops), Loop())
+    assert _one_step(sweep, 8.0, 8.0 * c) == (0, 4)
+    _check(loops, crossings)
+    assert [(x.gain, x.omega) for x in crossings] == [
+        pytest.approx((8.0, math.sqrt(3)), rel=1e-9), pytest.approx((8 * c, 2 * math.sqrt(3)), rel=1e-9)]
+    assert windows == [pytest.approx((0.0, 8.0), rel=1e-9)]
+
+
+def test_a_pair_entering_as_another_leaves_inside_one_step_is_found():
+    """(s+1)^3 + k destabilises at 8 while s^2 - s + 1 + (k/c)(s + 1) = s^2 + (k/c - 1) s +
+    (1 + k/c) stabilises at k = c = 8.004 (w = sqrt 2): the grid count is 2 on both sides of
+    the step, so counting sees nothing; both crossings are found."""
+    c = 8.004
+    loops = [([1.0], [1, 3, 3, 1]), ([1 / c, 1 / c], [1, -1, 1])]
+    crossings, windows, sweep = gain_sweep(_plant(*loops), Loop())
+    assert _one_step(sweep, 8.0, c) == (2, 2)
+    _check(loops, crossings)
+    assert [(x.gain, x.omega, x.kind) for x in crossings] == [
+        (pytest.approx(8.0, rel=1e-9), pytest.approx(math.sqrt(3), rel=1e-9), "destabilising"),
+        (pytest.approx(c, rel=1e-9), pytest.approx(math.sqrt(2), rel=1e-9), "stabilising")]
+    assert windows == []
+
+
+def _touching(k1: float, k2: float, W: float) -> tuple:
+    """A loop whose root locus enters the right half-plane at k1 and leaves it at k2: the
+    cubic s^3 + a2 s^2 + a1 s + a0 with a2 = 1 + k, a1 = 1 + k1 k2 + k, a0 = 1 + (2 + k1 k2 +
+    k1 + k2) k has the Hurwitz determinant a2 a1 - a0 = (k - k1)(k - k2); frequencies scaled
+    by W. The crossing pair is at w = W sqrt(a1)."""
+    a1 = 1 + k1 * k2
+    b0 = 1 + a1 + k1 + k2
+    return [W, W ** 2, b0 * W ** 3], [1, W, a1 * W ** 2, W ** 3]
+
+
+def test_a_root_locus_touching_the_axis_twice_within_0_1_percent():
+    """The pair enters the right half-plane at k1 = 2 and leaves at k2 = 1.0008 k1 inside one
+    step of the sweep, the grid count is 0 around it (counting sees nothing): both crossings
+    are found at the Routh gains, with w = W sqrt(1 + k1 k2 + k); the followed eigenvalue's
+    real part changes sign between them, and the eigenvalues at their geometric mean say so."""
+    k1, k2, W = 2.0, 2.0 * 1.0008, 1000.0
+    loops = [_touching(k1, k2, W)]
+    plant = _plant(*loops)
+    crossings, windows, sweep = gain_sweep(plant, Loop())
+    assert _one_step(sweep, k1, k2) == (0, 0)
+    _check(loops, crossings)
+    assert [x.gain for x in crossings] == pytest.approx([k1, k2], rel=1e-9)
+    assert [x.omega for x in crossings] == pytest.approx(
+        [W * math.sqrt(1 + k1 * k2 + k) for k in (k1, k2)], rel=1e-9)
+    assert [x.kind for x in crossings] == ["destabilising", "stabilising"]
+    assert windows == [pytest.approx((0.0, k1), rel=1e-9), pytest.approx((k2, math.inf), rel=1e-9)]
+    k, B = sweep["tracked_gains"], sweep["branches"]
+    inside = (k > k1) & (k < k2)
+    assert inside.any() and (B[inside].real.max(axis=0) > UNSTABLE_TOL).sum() == 2
+    assert closed_loop_eigenvalues(plant, Loop(), math.sqrt(k1 * k2)).real.max() > 1e-5
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_textbook_loops_match_the_closed_form(seed):
+    """Random stable/unstable SISO loops of order 2-6 (fixed seeds): every crossing in the
+    sweep's range, its frequency, direction and count, from the closed form."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 7))
+    poles = rng.normal(-0.5, 2, n).astype(complex)
+    for i in range(0, n - 1, 2):                  # complex pairs, and one real pole if n is odd
+        poles[i] += 1j * abs(rng.normal(0, 5))
+        poles[i + 1] = np.conj(poles[i])
+    zeros = rng.normal(-1, 2, int(rng.integers(0, n)))
+    loop = (np.atleast_1d(np.poly(zeros)) * 10 ** rng.uniform(-2, 2), np.real(np.poly(poles)))
+    crossings, _, _ = gain_sweep(_plant(loop), Loop())
+    assert crossings or not _exact(*loop)
+    _check([loop], crossings)
+
+
+def test_eigenvalues_passing_through_each_other_on_the_axis():
+    """Two decoupled pairs on one line, in opposite directions: lambda_A = (k - 3) + 5j
+    crosses at k = 3 going right, lambda_B = -(k - kB) + 5j at kB = 3.0003 going left; they
+    pass through each other on the axis inside one step of the sweep. Assigned to the nearest
+    eigenvalue they seem to bounce off each other (no crossing), and the grid count is 2 on
+    both sides; followed by prediction, both crossings are found."""
+    kB = 3.0003
+
+    def eig(k):
+        a, b = (k - 3.0) + 5j, -(k - kB) + 5j
+        return np.array([a, np.conj(a), b, np.conj(b), -1.0, -2.0 + 3j, -2.0 - 3j])
+
+    crossings, windows, sweep = gain_sweep(None, None, eig_fun=eig)
+    assert _one_step(sweep, 3.0, kB) == (2, 2)
+    assert [(c.gain, c.omega, c.kind, c.n_before, c.n_after) for c in crossings] == [
+        (pytest.approx(3.0, rel=1e-12), pytest.approx(5.0), "destabilising", 2, 4),
+        (pytest.approx(kB, rel=1e-12), pytest.approx(5.0), "stabilising", 4, 2)]
+    assert windows == []
+
+
+@pytest.mark.parametrize("c, expected", [(1.0, [(8.0, 0, 4)]),
+                                         (1.0 + 1e-6, [(8.0, 0, 2), (8.000008, 2, 4)])])
+def test_one_crossing_per_gain_however_close(c, expected):
+    """Two copies of 1/(s+1)^3, the second with gain 1/c: Routh K_u = 8 and 8 c, both at
+    w = sqrt 3. Equal (c = 1, a double pair): one crossing of 4 eigenvalues; 1e-6 apart: two
+    crossings at the same frequency."""
+    loops = [([1.0], [1, 3, 3, 1]), ([1 / c], [1, 3, 3, 1])]
+    crossings, _, _ = gain_sweep(_plant(*loops), Loop())
+    assert [(x.gain, x.n_before, x.n_after) for x in crossings] == [
+        (pytest.approx(k, rel=1e-11), a, b) for k, a, b in expected]
+    assert all(x.omega == pytest.approx(math.sqrt(3), rel=1e-9) for x in crossings)
