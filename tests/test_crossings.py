@@ -19,7 +19,8 @@ from maglev_ctrl.physics.parameters import paper
 #: the crossings of the default loop (tune: paper preset, standstill, rigid approach), V m/A.
 #: The pairs 0.05929 / 0.05933, 1.6049 / 1.6091, 125.00 / 125.07 and 1262.51 / 1262.57 lie
 #: inside one step of the 200-per-decade sweep (1.2 %); 129.29 and 1266.54 are six pairs of
-#: the magnets' symmetric flux modes at once, 0.0552 two real eigenvalues (heave, pitch).
+#: the magnets' symmetric flux modes at once (no mechanical participation), 0.0552 two real
+#: rigid-body ones.
 DEFAULT_GAINS = [0.055187638, 0.059287340, 0.059326733, 1.6049055, 1.6091032, 125.00176,
                  125.06993, 129.29159, 1262.5107, 1262.5708, 1266.5426]
 
@@ -68,8 +69,8 @@ def test_default_loop_ultimate_point_unchanged(up):
 
 
 def _loci_crossings(plant, w_lo=1e-2, w_hi=1e6, per_decade=400):
-    """(k, w, multiplicity 1) where a characteristic locus mu(w) of P(jw) (the loop's frequency
-    response at unit gain) crosses the positive real axis: det(I - k P(jw)) = 0, k = 1/mu, a
+    """(k, w) for each characteristic locus mu(w) of P(jw) (the loop's frequency response at
+    unit gain) crossing the positive real axis: det(I - k P(jw)) = 0, k = 1/mu, a
     closed-loop eigenvalue at jw. The loci are followed by least-distance assignment on a log
     grid in w; a step is bisected while two loci that could be confused are near the axis."""
 
@@ -119,7 +120,7 @@ def test_default_loop_crossings_are_the_characteristic_loci_crossings(plant, up)
         n = abs(c.n_after - c.n_before)
         expected += [c.gain] * (n if c.omega == 0 else n // 2)
     assert sorted(loci + real) == pytest.approx(expected, rel=1e-9)
-    assert len(expected) == 2 + 2 + 2 + 2 + 6 + 2 + 6
+    assert len(expected) == 2 + 8 * 1 + 2 * 6        # 2 real, 8 single pairs, 2 x 6 pairs
 
 
 # ---- textbook loops with two crossings inside one step of the sweep --------------------------
@@ -182,16 +183,17 @@ def _one_step(sweep, k_lo, k_hi) -> tuple[int, int]:
 
 
 def test_two_destabilising_pairs_inside_one_step_are_two_crossings():
-    """(s+1)^3 + 8 k / 8 and (s/2+1)^3 + k / (8 c): Routh K_u = 8 (w = sqrt 3) and 8 c
-    (w = 2 sqrt 3), c = 1.0005: the grid count jumps 0 -> 4 in one step, so counting reports
-    one crossing; both are found, each with its frequency."""
+    """(s+1)^3 + k and (s/2+1)^3 + k / c: Routh K_u = 8 (w = sqrt 3) and 8 c (w = 2 sqrt 3),
+    c = 1.0005: the grid count jumps 0 -> 4 in one step, so counting reports one crossing;
+    both are found, each with its frequency."""
     c = 1.0005
     loops = [([1.0], [1, 3, 3, 1]), ([1 / c], [1 / 8, 3 / 4, 3 / 2, 1])]
     crossings, windows, sweep = gain_sweep(_plant(*loops), Loop())
     assert _one_step(sweep, 8.0, 8.0 * c) == (0, 4)
     _check(loops, crossings)
     assert [(x.gain, x.omega) for x in crossings] == [
-        pytest.approx((8.0, math.sqrt(3)), rel=1e-9), pytest.approx((8 * c, 2 * math.sqrt(3)), rel=1e-9)]
+        pytest.approx((8.0, math.sqrt(3)), rel=1e-9),
+        pytest.approx((8 * c, 2 * math.sqrt(3)), rel=1e-9)]
     assert windows == [pytest.approx((0.0, 8.0), rel=1e-9)]
 
 
@@ -242,10 +244,11 @@ def test_a_root_locus_touching_the_axis_twice_within_0_1_percent():
     assert closed_loop_eigenvalues(plant, Loop(), math.sqrt(k1 * k2)).real.max() > 1e-5
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", [0, 1, 4, 6, 8, 9, 10])
 def test_random_textbook_loops_match_the_closed_form(seed):
-    """Random stable/unstable SISO loops of order 2-6 (fixed seeds): every crossing in the
-    sweep's range, its frequency, direction and count, from the closed form."""
+    """Random stable/unstable SISO loops of order 2-6 (fixed seeds; 0: none in the range, the
+    others 1-3): every crossing in the sweep's range, its frequency, direction and count,
+    from the closed form."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 7))
     poles = rng.normal(-0.5, 2, n).astype(complex)
@@ -255,7 +258,6 @@ def test_random_textbook_loops_match_the_closed_form(seed):
     zeros = rng.normal(-1, 2, int(rng.integers(0, n)))
     loop = (np.atleast_1d(np.poly(zeros)) * 10 ** rng.uniform(-2, 2), np.real(np.poly(poles)))
     crossings, _, _ = gain_sweep(_plant(loop), Loop())
-    assert crossings or not _exact(*loop)
     _check([loop], crossings)
 
 
@@ -290,3 +292,88 @@ def test_one_crossing_per_gain_however_close(c, expected):
     assert [(x.gain, x.n_before, x.n_after) for x in crossings] == [
         (pytest.approx(k, rel=1e-11), a, b) for k, a, b in expected]
     assert all(x.omega == pytest.approx(math.sqrt(3), rel=1e-9) for x in crossings)
+
+
+# ---- eigenvalues that interact inside one step (cases found by a randomised search) -----------
+
+def _coupled(x1, x2, w0, dA, dB, c):
+    """Two modes a = j w0 + (x - x1) dA, b = j w0 + (x - x2) dB (x = ln k) coupled by c: the
+    eigenvalues of [[a, c], [c, b]] (and their conjugates) avoid each other near the axis."""
+    def eig(k):
+        x = math.log(k)
+        a, b = 1j * w0 + (x - x1) * dA, 1j * w0 + (x - x2) * dB
+        ev = np.linalg.eigvals(np.array([[a, c], [c, b]]))
+        return np.concatenate([ev, np.conj(ev), [-1.0, -2.0 + 3j, -2.0 - 3j]])
+
+    def product(x):
+        """Re(l1) Re(l2), l = m +- sqrt(d^2 + c^2): changes sign wherever one of the two crosses
+        the axis, whichever is which (symmetric in the two)."""
+        a, b = 1j * w0 + (x - x1) * dA, 1j * w0 + (x - x2) * dB
+        m, s = (a + b) / 2, np.sqrt(((a - b) / 2) ** 2 + c * c)
+        return m.real ** 2 - s.real ** 2
+
+    return eig, product
+
+
+AVOIDED = {   # k0, w0 (rad/s), |d lambda / d ln k|, directions (rad), x2 - x1, |c|, arg c
+    "swap": (943.1629687814275, 8.868101110142554, 0.02057099951549723, 1.064274739651395,
+             4.016131768301304, 0.00021757696752978443 * 0.9168272635559038,
+             2.6792426322236594e-05, 4.701384002064698),
+    "tight": (466.4923753829802, 112.75903337293268, 5.008573611325644, 1.1110434503385274,
+              3.374888784975526, 1.3828140170452242e-06 * 0.422973648235516,
+              3.528217883658703e-06, 5.189642282699918),
+    "passing": (0.47927558143521803, 2.8238290434184985, 0.02246555406367449, 0.8297079568044237,
+                2.387390838772286, -1.5208085789020802e-06 * 0.1908963203569436,
+                1.3462658246375002e-09, 0.5702182028158654),
+    "four": (0.011494949783437514, 28.120642570365483, 0.06523035703627357, 1.32056751199875,
+             4.255148271918928, 0.0023031758641395383 * 0.20773931548150548,
+             5.275431121893459e-05, 5.23212055625205),
+}
+
+
+@pytest.mark.parametrize("name", list(AVOIDED))
+def test_coupled_modes_meeting_near_the_axis(name):
+    """Two coupled modes approach each other near the axis within one step of the sweep (an
+    avoided crossing, or nearly passing through each other): the crossings found are the
+    sign changes of Re(l1) Re(l2), from the closed form on a grid of 2e-9 in ln k refined by
+    brentq, with their directions."""
+    k0, w0, speed, angA, angB, dx, cabs, carg = AVOIDED[name]
+    x0 = math.log(k0)
+    eig, product = _coupled(x0, x0 + dx, w0, speed * np.exp(1j * angA), speed * np.exp(1j * angB),
+                            cabs * np.exp(1j * carg))
+    xs = np.linspace(x0 - 2e-3, x0 + 2e-3, 2_000_001)
+    P = product(xs)
+    exact = []
+    for i in np.nonzero(np.sign(P[:-1]) != np.sign(P[1:]))[0]:
+        x = brentq(product, xs[i], xs[i + 1], xtol=1e-15)
+        n = [int(np.sum(eig(math.exp(x + d)).real > 0)) for d in (-1e-10, 1e-10)]
+        exact.append((math.exp(x), "destabilising" if n[1] > n[0] else "stabilising"))
+    crossings, _, sweep = gain_sweep(None, None, eig_fun=eig)
+    assert len(exact) >= 2 and _one_step(sweep, exact[0][0], exact[-1][0])
+    assert [(c.gain, c.kind) for c in crossings] == [
+        (pytest.approx(k, rel=1e-9), kind) for k, kind in exact]
+
+
+def test_a_real_eigenvalue_shooting_up_from_a_collision():
+    """[[m, 1], [q, m]] with m = -eps - beta t, q = alpha t (t = ln(k / k0)): a complex pair
+    m +- j sqrt(-q) that stabilises at t0 = -eps / beta, collides on the real axis at t = 0 and
+    splits into m +- sqrt(q), the larger one entering the right half-plane and leaving it
+    again where sqrt(alpha t) = eps + beta t; all inside 5e-7 in gain, one step of the sweep."""
+    k0, alpha, beta, eps = (0.0375546022312595, 23.66413871718275, 5125.021769718517,
+                            0.0010633043906460445)
+
+    def eig(k):
+        t = math.log(k / k0)
+        m = -eps - beta * t
+        return np.concatenate([np.linalg.eigvals(np.array([[m, 1.0], [alpha * t, m]])),
+                               [-1.0, -2.0 + 3j, -2.0 - 3j]])
+
+    b, d = 2 * eps * beta - alpha, math.sqrt((2 * eps * beta - alpha) ** 2 - 4 * (beta * eps) ** 2)
+    ts = [-eps / beta, (-b - d) / (2 * beta ** 2), (-b + d) / (2 * beta ** 2)]
+    crossings, windows, sweep = gain_sweep(None, None, eig_fun=eig)
+    assert _one_step(sweep, k0 * math.exp(ts[0]), k0 * math.exp(ts[2])) == (2, 0)
+    assert [(c.gain, c.kind, c.n_before, c.n_after) for c in crossings] == [
+        (pytest.approx(k0 * math.exp(t), rel=1e-9), kind, a, b_) for t, kind, a, b_ in
+        zip(ts, ("stabilising", "destabilising", "stabilising"), (2, 0, 1), (0, 1, 0))]
+    assert crossings[0].omega == pytest.approx(math.sqrt(alpha * eps / beta), rel=1e-6)
+    assert [c.omega for c in crossings[1:]] == [0.0, 0.0]

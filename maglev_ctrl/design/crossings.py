@@ -7,13 +7,16 @@ the frequency domain (``det(I - k G(j w)) = 0``). The stable gain windows follow
 upper end of the window the design lives in and T_cr = 2 pi / w there. ``control.margin``
 returns one crossing and, on this plant, the wrong one (physics-notes s.4).
 
-Crossings are found on each eigenvalue, not on the number of unstable ones: a log-spaced
-sweep, each eigenvalue followed from one gain to the next (minimum-distance assignment), the
-step split where that assignment could confuse eigenvalues near the axis or a real part has
-an extremum near the axis between samples, then every sign change of a followed real part
-solved for its gain (``brentq``). Two crossings inside one step of the sweep are two
-crossings, however close (down to ``RESOLUTION_RTOL``); counting unstable eigenvalues merges
-them, or loses a pair that enters and leaves between two samples (physics-notes s.7).
+Crossings are found on each eigenvalue, not on the number of unstable ones (counting merges
+two crossings inside one step of the sweep, or loses a pair that enters and leaves between
+two samples: physics-notes s.7). Along a log-spaced sweep each eigenvalue is followed from
+one gain to the next (least-distance assignment to its linear prediction); a step is split
+where that assignment could confuse eigenvalues on different sides of the axis, where a
+real part may reach the axis between samples (a sampled extremum near it, a collision on
+the real axis), and around every sign change until it is 1e-10 wide; each sign change of a
+followed real part is then solved for its gain (``brentq``) and classified by its
+direction. Crossings at one gain and frequency (to ``RESOLUTION_RTOL``) are one crossing of
+a multiple eigenvalue; any two others are two, however close.
 
 Rules (K_u = K_cr, T_u = T_cr; Ki = Kp / Ti, Kd = Kp Td):
 
@@ -34,6 +37,7 @@ zn-pi gives Kp = 0.45 K_cr, Ki = 0.54 K_cr / T_cr: the paper's Table 3 rule.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -65,9 +69,10 @@ UNSTABLE_TOL = 1e-7
 RESOLUTION_RTOL = 1e-9
 
 _MIN_STEP_RTOL = 1e-12   # no step of the sweep is split below this width (relative, in gain)
+_ROOT_STEP_RTOL = 1e-10  # a crossing is solved for inside a step this narrow
 _TWIN_RTOL = 1e-9        # eigenvalues this close (relative) at both ends of a step: one multiple
-_NEAR = 3.0              # eigenvalues within _NEAR x their motion over a step can be confused
-_MAX_ROUNDS = 60         # rounds of the search for excursions between samples
+_NEAR = 3.0              # eigenvalues within _NEAR x their prediction errors can be confused
+_MAX_ROUNDS = 60         # rounds of refinement (excursions between samples; 2 x narrowing)
 
 
 def _n_unstable(ev: np.ndarray) -> int:
@@ -121,7 +126,7 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
     counts = np.array([_n_unstable(e) for e in eigs])
     track = _Branches(eig_fun, ks, eigs)
     track.resolve_excursions()
-    track.isolate_crossings()
+    track.narrow_crossings()
     crossings = _crossings(track.events(), int(counts[0]))
     windows = _windows(crossings, int(counts[0]))
     tracked_gains, branches = track.branches()
@@ -169,7 +174,7 @@ class _Branches:
     predictions, so eigenvalues whose paths cross are told apart (their distance shrinks
     with the step, the prediction error with its square); a step whose assignment is
     ambiguous is split at its geometric mean until it is not (or narrower than
-    ``_MIN_STEP_RTOL``)."""
+    ``_MIN_STEP_RTOL``), and :meth:`insert` splits a step later on."""
 
     def __init__(self, eig_fun, ks, eigs):
         self.eig_fun = eig_fun
@@ -193,10 +198,13 @@ class _Branches:
         Ls.append(Lb)
         vs.append((Lb - La) / h if h > 1e-9 else va)     # below, round-off would dominate
 
-    def insert(self, i: int, k: float) -> None:
-        """Insert a node at gain k inside step i and follow the branches from node i again,
+    def insert(self, k: float) -> None:
+        """Insert a node at gain k and follow the branches from the node before it again,
         until the labels and velocities are the old ones (renamed); the nodes after keep
         theirs, renamed the same way."""
+        i = bisect.bisect_right(self.k, k) - 1
+        if not 0 <= i < len(self.k) - 1 or k == self.k[i]:
+            return
         ks, Ls, vs = [self.k[i]], [self.L[i]], [self.v[i]]
         self._extend(ks, Ls, vs, k, np.asarray(self.eig_fun(k), complex))
         j, sigma = i + 1, None
@@ -206,7 +214,7 @@ class _Branches:
             if sigma is not None and len(ks) == n + 1 and np.all(
                     np.abs(Ls[-1] - self.L[j][sigma]) <= _TWIN_RTOL * (1.0 + np.abs(Ls[-1]))):
                 break                            # node j and its velocity: the old ones, renamed
-            sigma = linear_sum_assignment(np.abs(Ls[-1][:, None] - self.L[j][None, :]))[1]
+            sigma = _relabel(Ls[-1], self.L[j])
             j += 1
         self.k[i:j + 1], self.L[i:j + 1], self.v[i:j + 1] = ks, Ls, vs
         if sigma is not None and not np.array_equal(sigma, np.arange(len(sigma))):
@@ -229,39 +237,34 @@ class _Branches:
             if not steps:
                 return
             for i in sorted(steps, reverse=True):
-                self.insert(i, math.sqrt(self.k[i] * self.k[i + 1]))
+                self.insert(math.sqrt(self.k[i] * self.k[i + 1]))
 
-    def isolate_crossings(self) -> None:
-        """Split each step where a branch's real part changes sign until the branch is
-        isolated there: every other branch stays farther from it than ``_NEAR`` times the
-        step's prediction errors, so that following it by linear interpolation inside the
-        step (:meth:`_root`) cannot pick another eigenvalue."""
-        for _ in range(_MAX_ROUNDS):
+    def narrow_crossings(self) -> None:
+        """Narrow each step where a branch's real part passes zero (:func:`_bracket`) until it
+        is narrower than ``_ROOT_STEP_RTOL``: the branch is then followed through whatever
+        happens inside the step (two eigenvalues passing close, an avoided crossing), and
+        linear interpolation inside it (:meth:`_root`) cannot pick another eigenvalue. Each
+        round inserts two nodes 1 % of the step apart around the root of the real part
+        interpolated linearly in log gain (kept in the middle 90 %), and the midpoint when
+        that root is in an outer quarter: where the interpolation holds the step becomes 100
+        times narrower, else at least a quarter narrower."""
+        for _ in range(2 * _MAX_ROUNDS):
             k, B = self.branches()
             S = B.real > UNSTABLE_TOL
-            steps = set()
+            ends = {}
             for i, j in zip(*np.nonzero(S[1:] != S[:-1])):
-                lo, hi, _ = _bracket(B[:, j].real, int(i), bool(S[i + 1, j]))
-                steps |= {s for s in range(lo, hi) if k[s + 1] / k[s] - 1.0 > _MIN_STEP_RTOL
-                          and not self._isolated(s, j)}
-            if not steps:
+                s, level = _bracket(B[:, j].real, int(i), bool(S[i + 1, j]))
+                if k[s + 1] / k[s] - 1.0 > _ROOT_STEP_RTOL:
+                    ends[s] = (B[s, j].real - level, B[s + 1, j].real - level)
+            if not ends:
                 return
-            for i in sorted(steps, reverse=True):
-                self.insert(i, math.sqrt(self.k[i] * self.k[i + 1]))
-
-    def _isolated(self, i: int, j: int) -> bool:
-        """Branch j over step i: its least distance to any other branch (both moving linearly
-        over the step) against ``_NEAR`` times the larger prediction error of the two."""
-        La, Lb = self.L[i], self.L[i + 1]
-        err = _NEAR * np.abs(Lb - La - self.v[i] * math.log(self.k[i + 1] / self.k[i]))
-        da, db = La[j] - La, Lb[j] - Lb
-        dd = db - da
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.clip(np.where(dd != 0, -(np.conj(da) * dd).real / np.abs(dd) ** 2, 0.0), 0, 1)
-        gap = np.abs(da + t * dd)
-        tw = _TWIN_RTOL * (1.0 + abs(La[j]))
-        other = ~((np.abs(da) <= tw) & (np.abs(db) <= tw))          # not itself, not a twin
-        return bool(np.all(gap[other] > np.maximum(err[other], err[j])))
+            for s in sorted(ends, reverse=True):           # from the right: indices hold
+                fa, fb = ends[s]
+                t = min(max(fa / (fa - fb), 0.05), 0.95)
+                ka, kb = self.k[s], self.k[s + 1]
+                mid = {0.5} if abs(t - 0.5) > 0.25 else set()
+                for u in sorted({t + 0.005, t - 0.005} | mid):
+                    self.insert(ka * (kb / ka) ** u)
 
     def events(self) -> list[tuple[float, bool, complex]]:
         """Every change of a branch's real part across ``UNSTABLE_TOL`` between nodes, as
@@ -271,47 +274,59 @@ class _Branches:
         out, solved = [], {}
         for i, j in zip(*np.nonzero(S[1:] != S[:-1])):
             up = bool(S[i + 1, j])
-            ends = (B[i, j], B[i + 1, j])
-            same = next((key for key in solved.get(i, {})
+            s, level = _bracket(B[:, j].real, int(i), up)
+            ends = (B[s, j], B[s + 1, j])
+            same = next((key for key in solved.get(s, {})
                          if _same(ends, key) or _same(ends, tuple(np.conj(key)))), None)
             if same is None:
-                gain, lam = self._root(k, B[:, j], i, up)
-                solved.setdefault(i, {})[ends] = (gain, lam)
+                gain, lam = self._root(k[s], k[s + 1], *ends, level)
+                solved.setdefault(s, {})[ends] = (gain, lam)
             else:                                # its conjugate or a twin: the same crossing
-                gain, lam = solved[i][same]
+                gain, lam = solved[s][same]
             out.append((gain, up, lam))
         return out
 
-    def _root(self, k: np.ndarray, b: np.ndarray, i: int, up: bool) -> tuple[float, complex]:
-        """Where branch ``b`` crosses the axis near step i (``brentq``), and its eigenvalue."""
-        lo, hi, level = _bracket(b.real, i, up)
-        x, bb = np.log(k[lo:hi + 1]), b[lo:hi + 1]
+    def _root(self, ka: float, kb: float, la: complex, lb: complex,
+              level: float) -> tuple[float, complex]:
+        """Where the branch from ``la`` (at ``ka``) to ``lb`` (at ``kb``) has real part
+        ``level`` (``brentq``; at each gain the eigenvalue nearest the branch's linear
+        interpolation in log gain), and its eigenvalue there."""
+        xa, h = math.log(ka), math.log(kb / ka)
 
         def follow(kk):
-            xx = math.log(kk)
-            s = min(max(int(np.searchsorted(x, xx)) - 1, 0), len(x) - 2)
-            pred = bb[s] + (xx - x[s]) / (x[s + 1] - x[s]) * (bb[s + 1] - bb[s])
+            pred = la + (math.log(kk) - xa) / h * (lb - la)
             ev = np.asarray(self.eig_fun(kk))
             return complex(ev[np.argmin(np.abs(ev - pred))])
 
-        gain = brentq(lambda kk: follow(kk).real - level, k[lo], k[hi], xtol=1e-14 * k[hi],
-                      rtol=1e-13, maxiter=200)
+        gain = brentq(lambda kk: follow(kk).real - level, ka, kb, xtol=1e-14 * kb, rtol=1e-13,
+                      maxiter=200)
         return gain, follow(gain)
 
 
-def _bracket(re: np.ndarray, i: int, up: bool) -> tuple[int, int, float]:
-    """Nodes (lo, hi) around the step i where a branch's real parts ``re`` pass
-    ``UNSTABLE_TOL`` (upwards if ``up``) between which they pass zero, and that level (0); the
-    stable side of the step may lie in (0, UNSTABLE_TOL], so lo / hi move out past such nodes.
-    A branch that never reaches zero there: the step and ``UNSTABLE_TOL`` itself."""
-    lo, hi = i, i + 1
-    while up and lo > 0 and 0.0 < re[lo] <= UNSTABLE_TOL:
-        lo -= 1
-    while not up and hi < len(re) - 1 and 0.0 < re[hi] <= UNSTABLE_TOL:
-        hi += 1
-    if re[lo] * re[hi] > 0:
-        return i, i + 1, UNSTABLE_TOL
-    return lo, hi, 0.0
+def _bracket(re: np.ndarray, i: int, up: bool) -> tuple[int, float]:
+    """The step s near step i where a branch's real parts ``re``, passing ``UNSTABLE_TOL``
+    (upwards if ``up``) in step i, pass zero, and that level (0). The stable side of step i
+    may lie in (0, UNSTABLE_TOL], so the search goes on past such nodes; a branch that does
+    not reach zero there: step i and ``UNSTABLE_TOL`` itself."""
+    s = i
+    while up and s > 0 and 0.0 < re[s] <= UNSTABLE_TOL:
+        s -= 1
+    while not up and s < len(re) - 2 and 0.0 < re[s + 1] <= UNSTABLE_TOL:
+        s += 1
+    if re[s] * re[s + 1] > 0:
+        return i, UNSTABLE_TOL
+    return s, 0.0
+
+
+def _relabel(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """``sigma`` with ``new ~ old[sigma]`` (the same eigenvalues in other labels): the identity
+    where they agree to ``_TWIN_RTOL`` (multiple eigenvalues keep their labels), the least
+    distance assignment among the rest."""
+    sigma = np.arange(len(new))
+    rest = np.nonzero(np.abs(new - old) > _TWIN_RTOL * (1.0 + np.abs(new)))[0]
+    if len(rest):
+        sigma[rest] = rest[linear_sum_assignment(np.abs(new[rest, None] - old[None, rest]))[1]]
+    return sigma
 
 
 def _same(a: tuple, b: tuple) -> bool:
@@ -322,11 +337,10 @@ def _same(a: tuple, b: tuple) -> bool:
 def _excursion_steps(k: np.ndarray, B: np.ndarray) -> list[int]:
     """Steps to split where a branch's ``f = Re - UNSTABLE_TOL`` (``B[node, branch]``: the
     eigenvalues) may reach zero between samples without changing sign at them:
-    :func:`_peak_steps` (smooth extrema), :func:`_secant_steps` (kinked ones) and
-    :func:`_collision_steps` (a complex pair turning into two real eigenvalues, or back)."""
+    :func:`_peak_steps` (extrema) and :func:`_collision_steps` (a complex pair turning into
+    two real eigenvalues, or back)."""
     f = B.real - UNSTABLE_TOL
-    x = np.log(k)
-    return sorted(set(_peak_steps(x, f)) | set(_secant_steps(x, f)) | set(_collision_steps(B, f)))
+    return sorted(set(_peak_steps(np.log(k), f)) | set(_collision_steps(B, f)))
 
 
 def _peak_steps(x: np.ndarray, f: np.ndarray) -> list[int]:
@@ -360,29 +374,6 @@ def _peak_steps(x: np.ndarray, f: np.ndarray) -> list[int]:
     return sorted(steps)
 
 
-def _secant_steps(x: np.ndarray, f: np.ndarray) -> list[int]:
-    """Steps i (``f`` of one sign at both ends) into which ``f`` runs towards zero from both
-    sides and where the secants of the two neighbouring steps, extended into it, meet at or
-    beyond zero (for a concave peak they bound it from above)."""
-    if len(x) < 4:
-        return []
-    fl, fa, fb, fr = f[:-3], f[1:-2], f[2:-1], f[3:]
-    xl, xa, xb, xr = (v[:, None] for v in (x[:-3], x[1:-2], x[2:-1], x[3:]))
-    sl, sr = (fa - fl) / (xa - xl), (fr - fb) / (xb - xr)    # slopes into the step from each side
-    below = (fa < 0) & (fb < 0) & (sl > 0) & (sr > 0)
-    above = (fa > 0) & (fb > 0) & (sl < 0) & (sr < 0)
-    rows, cols = np.nonzero(below | above)
-    if not len(rows):
-        return []
-    a, b, sa, sb = fa[rows, cols], fb[rows, cols], sl[rows, cols], sr[rows, cols]
-    h = (xb - xa)[rows, 0]
-    t = np.clip((b - a + sb * h) / (sa + sb), 0.0, h)        # a + sa t = b + sb (h - t)
-    meet = np.where(below[rows, cols], np.minimum(a + sa * t, b + sb * (h - t)),
-                    np.maximum(a + sa * t, b + sb * (h - t)))
-    flag = np.where(below[rows, cols], meet >= 0, meet <= 0)
-    return sorted({int(r) + 1 for r in rows[flag]})
-
-
 def _collision_steps(B: np.ndarray, f: np.ndarray) -> list[int]:
     """Steps at a collision of a complex pair on the real axis (it is a pair at one end of
     step i, two real eigenvalues at the other: steps i - 1, i, i + 1) where the pair's ``f``
@@ -411,25 +402,21 @@ def _collision_steps(B: np.ndarray, f: np.ndarray) -> list[int]:
 
 
 def _crossings(events: list, n0: int) -> list[Crossing]:
-    """Crossings from branch events: the events of one gain and frequency (to
+    """Crossings from branch events: the events of one gain, frequency and direction (to
     ``RESOLUTION_RTOL``, 1e-6 relative in frequency) are one crossing, counted once per
-    eigenvalue, a destabilising and a stabilising one cancelling (two eigenvalues that close
-    are not told apart: a swap of the two is no crossing); ``n0``: unstable eigenvalues at the
-    bottom of the sweep."""
+    eigenvalue; ``n0``: unstable eigenvalues at the bottom of the sweep."""
     groups = []
     for gain, up, lam in sorted(events, key=lambda e: (e[0], not e[1])):
         w = abs(lam.imag)
-        g = next((g for g in reversed(groups[-8:]) if abs(gain - g[0]) <= RESOLUTION_RTOL * gain
-                  and abs(w - g[1]) <= 1e-6 * (1.0 + w)), None)
+        g = next((g for g in reversed(groups[-8:]) if g[1] == up
+                  and abs(gain - g[0]) <= RESOLUTION_RTOL * gain
+                  and abs(w - g[2]) <= 1e-6 * (1.0 + w)), None)
         if g is None:
-            groups.append([gain, w, 1 if up else -1])
+            groups.append([gain, up, w, 1])
         else:
-            g[2] += 1 if up else -1
+            g[3] += 1
     out, n = [], n0
-    for gain, w, net in groups:
-        if net == 0:
-            continue
-        up, mult = net > 0, abs(net)
+    for gain, up, w, mult in groups:
         after = n + mult if up else n - mult
         out.append(Crossing(float(gain), float(w), "destabilising" if up else "stabilising",
                             n, after))
