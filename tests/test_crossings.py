@@ -377,3 +377,26 @@ def test_a_real_eigenvalue_shooting_up_from_a_collision():
         zip(ts, ("stabilising", "destabilising", "stabilising"), (2, 0, 1), (0, 1, 0))]
     assert crossings[0].omega == pytest.approx(math.sqrt(alpha * eps / beta), rel=1e-6)
     assert [c.omega for c in crossings[1:]] == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("up", [False, True])
+def test_a_pair_drifting_through_the_threshold_with_round_off_is_one_crossing(up):
+    """Re = UNSTABLE_TOL (1 +- ln(k / 50) / ln 100) + 3e-14 sin(1e9 k): a pair drifting
+    through the threshold at k = 50 with round-off-like jitter, and reaching the axis two
+    decades away (at 0.5 or 5000). One crossing where it passes the threshold (to the
+    jitter), never a negative count: the axis is too far to be this crossing's, and
+    refining steps whose real parts differ by round-off only would turn the jitter into
+    crossings."""
+    sign = 1.0 if up else -1.0
+
+    def eig(k):
+        re = UNSTABLE_TOL * (1 + sign * math.log(k / 50.0) / math.log(100.0))
+        lam = re + 3e-14 * math.sin(1e9 * k) + 0.05j
+        return np.array([lam, np.conj(lam), -1.0, -20.0 + 300j, -20.0 - 300j])
+
+    crossings, windows, _ = gain_sweep(None, None, eig_fun=eig)
+    kinds = [(c.kind, c.n_before, c.n_after) for c in crossings]
+    assert kinds == ([("destabilising", 0, 2)] if up else [("stabilising", 2, 0)])
+    assert crossings[0].gain == pytest.approx(50.0, abs=1e-3)
+    assert crossings[0].omega == pytest.approx(0.05)
+    assert windows == ([(0.0, crossings[0].gain)] if up else [(crossings[0].gain, math.inf)])

@@ -16,7 +16,10 @@ real part may reach the axis between samples (a sampled extremum near it, a coll
 the real axis), and around every sign change until it is 1e-10 wide; each sign change of a
 followed real part is then solved for its gain (``brentq``) and classified by its
 direction. Crossings at one gain and frequency (to ``RESOLUTION_RTOL``) are one crossing of
-a multiple eigenvalue; any two others are two, however close.
+a multiple eigenvalue; any two others are two, however close. An eigenvalue is unstable
+when its real part exceeds ``UNSTABLE_TOL``; its crossing is where the real part is zero,
+or, for one hovering near the axis that gets there only more than ``_AXIS_RTOL`` away in
+gain, where it passes ``UNSTABLE_TOL``.
 
 Rules (K_u = K_cr, T_u = T_cr; Ki = Kp / Ti, Kd = Kp Td):
 
@@ -72,6 +75,8 @@ _MIN_STEP_RTOL = 1e-12   # no step of the sweep is split below this width (relat
 _ROOT_STEP_RTOL = 1e-10  # a crossing is solved for inside a step this narrow
 _TWIN_RTOL = 1e-9        # eigenvalues this close (relative) at both ends of a step: one multiple
 _NEAR = 3.0              # eigenvalues within _NEAR x their prediction errors can be confused
+_AXIS_RTOL = 5e-2        # the axis crossing, if this close (in gain) to the threshold one
+_NOISE = 1e-13           # round-off of a real part, relative to the largest eigenvalue
 _MAX_ROUNDS = 60         # rounds of refinement (excursions between samples; 2 x narrowing)
 
 
@@ -241,9 +246,11 @@ class _Branches:
 
     def narrow_crossings(self) -> None:
         """Narrow each step where a branch's real part passes zero (:func:`_bracket`) until it
-        is narrower than ``_ROOT_STEP_RTOL``: the branch is then followed through whatever
-        happens inside the step (two eigenvalues passing close, an avoided crossing), and
-        linear interpolation inside it (:meth:`_root`) cannot pick another eigenvalue. Each
+        is narrower than ``_ROOT_STEP_RTOL``, or the real part changes over it by round-off
+        only (``_NOISE`` times the largest eigenvalue): the branch is then followed through
+        whatever happens inside the step (two eigenvalues passing close, an avoided
+        crossing), and linear interpolation inside it (:meth:`_root`) cannot pick another
+        eigenvalue. Each
         round inserts two nodes 1 % of the step apart around the root of the real part
         interpolated linearly in log gain (kept in the middle 90 %), and the midpoint when
         that root is in an outer quarter: where the interpolation holds the step becomes 100
@@ -252,10 +259,12 @@ class _Branches:
             k, B = self.branches()
             S = B.real > UNSTABLE_TOL
             ends = {}
+            noise = _NOISE * np.abs(B).max(axis=1)         # of a real part, per node
             for i, j in zip(*np.nonzero(S[1:] != S[:-1])):
-                s, level = _bracket(B[:, j].real, int(i), bool(S[i + 1, j]))
-                if k[s + 1] / k[s] - 1.0 > _ROOT_STEP_RTOL:
-                    ends[s] = (B[s, j].real - level, B[s + 1, j].real - level)
+                s, level = _bracket(B[:, j].real, k, int(i), bool(S[i + 1, j]))
+                fa, fb = B[s, j].real - level, B[s + 1, j].real - level
+                if k[s + 1] / k[s] - 1.0 > _ROOT_STEP_RTOL and abs(fa - fb) > noise[s]:
+                    ends[s] = (fa, fb)
             if not ends:
                 return
             for s in sorted(ends, reverse=True):           # from the right: indices hold
@@ -274,7 +283,7 @@ class _Branches:
         out, solved = [], {}
         for i, j in zip(*np.nonzero(S[1:] != S[:-1])):
             up = bool(S[i + 1, j])
-            s, level = _bracket(B[:, j].real, int(i), up)
+            s, level = _bracket(B[:, j].real, k, int(i), up)
             ends = (B[s, j], B[s + 1, j])
             same = next((key for key in solved.get(s, {})
                          if _same(ends, key) or _same(ends, tuple(np.conj(key)))), None)
@@ -303,15 +312,18 @@ class _Branches:
         return gain, follow(gain)
 
 
-def _bracket(re: np.ndarray, i: int, up: bool) -> tuple[int, float]:
+def _bracket(re: np.ndarray, k: np.ndarray, i: int, up: bool) -> tuple[int, float]:
     """The step s near step i where a branch's real parts ``re``, passing ``UNSTABLE_TOL``
-    (upwards if ``up``) in step i, pass zero, and that level (0). The stable side of step i
-    may lie in (0, UNSTABLE_TOL], so the search goes on past such nodes; a branch that does
-    not reach zero there: step i and ``UNSTABLE_TOL`` itself."""
+    (upwards if ``up``) in step i, pass zero, and that level (0): the stable end of step i
+    may lie in (0, UNSTABLE_TOL], so the search goes on past such nodes as long as they lie
+    within ``_AXIS_RTOL`` in gain. A branch that does not reach zero that close: step i and
+    ``UNSTABLE_TOL`` itself (a real part hovering near the axis: its crossing is where it
+    passes the threshold)."""
     s = i
-    while up and s > 0 and 0.0 < re[s] <= UNSTABLE_TOL:
+    while up and s > 0 and 0.0 < re[s] <= UNSTABLE_TOL and k[i + 1] / k[s - 1] - 1 <= _AXIS_RTOL:
         s -= 1
-    while not up and s < len(re) - 2 and 0.0 < re[s + 1] <= UNSTABLE_TOL:
+    while (not up and s < len(re) - 2 and 0.0 < re[s + 1] <= UNSTABLE_TOL
+           and k[s + 2] / k[i] - 1 <= _AXIS_RTOL):
         s += 1
     if re[s] * re[s + 1] > 0:
         return i, UNSTABLE_TOL
@@ -387,14 +399,14 @@ def _collision_steps(B: np.ndarray, f: np.ndarray) -> list[int]:
     for i in np.nonzero(real[1:].sum(axis=1) != real[:-1].sum(axis=1))[0]:
         for j in np.nonzero(real[i] != real[i + 1])[0]:
             c = i + 1 if real[i, j] else i                 # the complex end: find the partner
-            l = int(np.argmin(np.abs(B[c] - np.conj(B[c, j]))))
-            if l <= j and real[i, l] != real[i + 1, l]:
+            p = int(np.argmin(np.abs(B[c] - np.conj(B[c, j]))))
+            if p <= j and real[i, p] != real[i + 1, p]:
                 continue                                   # the pair, seen from its partner
             for s in range(max(i - 1, 0), min(i + 2, len(B) - 1)):
-                ff = f[s:s + 2, [j, l]]
+                ff = f[s:s + 2, [j, p]]
                 if not (np.all(ff < 0) or np.all(ff > 0)):
                     continue                               # a sign change: an event
-                half = max((abs(B[n, j] - B[n, l]) / 2 for n in (s, s + 1) if real[n, j]),
+                half = max((abs(B[n, j] - B[n, p]) / 2 for n in (s, s + 1) if real[n, j]),
                            default=0.0)
                 if (ff.max() + half > 0) if ff.max() < 0 else (ff.min() - half < 0):
                     steps.add(s)
