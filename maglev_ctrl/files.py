@@ -22,7 +22,7 @@ from pathlib import Path
 from .errors import MaglevError, ParameterError
 
 __all__ = ["atomic_write", "write_text", "write_json", "write_netcdf", "json_clean",
-           "atomic_folder", "check_output_folder"]
+           "atomic_folder", "check_output_folder", "check_output_file"]
 
 
 def atomic_write(path: Path, write) -> None:
@@ -105,16 +105,61 @@ def atomic_folder(out: Path):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _probe(folder: Path, value, name: str) -> None:
+    """Create and remove a temporary file in ``folder``: ParameterError naming ``name`` if
+    that is refused (read-only, no permission, a pseudo file system)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".maglev-ctrl-probe.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        where = "" if str(folder) == str(value) else f" ('{folder}')"
+        raise ParameterError(f"{name} = '{value}' cannot be written{where}: "
+                             f"{exc.strerror or exc}", argument=name) from None
+
+
+def _nearest_existing(path: Path, value, name: str) -> Path:
+    """The folder itself or its nearest existing ancestor (refused when that is a file)."""
+    for folder in (path, *path.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise ParameterError(f"{name} = '{value}': '{folder}' is not a folder",
+                                     argument=name)
+            return folder
+    return Path(".")
+
+
+def _check_name(value, name: str) -> None:
+    """A path the operating system can take: no NUL character (ParameterError)."""
+    if "\x00" in str(value):
+        raise ParameterError(f"{name} = {str(value)!r}: a path cannot contain a NUL character",
+                             argument=name)
+
+
 def check_output_folder(value, name: str = "out") -> Path:
-    """An output folder checked before any work is done: an existing file, or a path below
-    a file, is refused (ParameterError naming ``name``)."""
+    """An output folder checked before any work is done: an empty name, an existing file,
+    a path below a file, and a folder that cannot be created or written (probed with a
+    temporary file in it, or in its nearest existing ancestor) are refused
+    (ParameterError naming ``name``). Nothing is left behind."""
+    if value is None or not str(value).strip():
+        raise ParameterError(f"{name} = {str(value or '')!r}: give an output folder (an empty "
+                             "name would write into the current folder)", argument=name)
+    _check_name(value, name)
     out = Path(value)
     if out.exists() and not out.is_dir():
         raise ParameterError(f"{name} = '{value}' exists and is not a folder", argument=name)
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ParameterError(f"{name} = '{value}': '{parent}' is not a folder",
-                                     argument=name)
-            break
+    _probe(_nearest_existing(out, value, name), value, name)
     return out
+
+
+def check_output_file(value, name: str) -> Path:
+    """An output file (``--write-params FILE``) checked before any work: not empty, not a
+    folder, and its folder can be created and written (ParameterError naming ``name``)."""
+    if value is None or not str(value).strip():
+        raise ParameterError(f"{name} = {str(value or '')!r}: give a file name", argument=name)
+    _check_name(value, name)
+    path = Path(value)
+    if path.is_dir() or str(value).endswith(("/", os.sep)):
+        raise ParameterError(f"{name} = '{value}' is a folder: give a file name", argument=name)
+    _probe(_nearest_existing(path.parent, value, name), value, name)
+    return path

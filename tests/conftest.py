@@ -60,8 +60,9 @@ def cli_main(argv: list[str]) -> int:
 
 def one_line_error(proc_or_code, err=None, expected: int = 2) -> str:
     """Check the exit code and exactly one stderr line ``maglev-ctrl: error: ...`` (no
-    traceback); return that line. Takes ``(CompletedProcess, expected code)`` or
-    ``(exit code, stderr, expected code)``."""
+    traceback) besides ``maglev-ctrl: warning: ...`` lines (a run's step warning); return
+    that line. Takes ``(CompletedProcess, expected code)`` or ``(exit code, stderr,
+    expected code)``."""
     if isinstance(proc_or_code, subprocess.CompletedProcess):
         expected = 2 if err is None else err
         code, err = proc_or_code.returncode, proc_or_code.stderr
@@ -69,7 +70,7 @@ def one_line_error(proc_or_code, err=None, expected: int = 2) -> str:
         code = proc_or_code
     assert code == expected, (code, err)
     assert "Traceback" not in err, err
-    lines = err.splitlines()
+    lines = [ln for ln in err.splitlines() if not ln.startswith("maglev-ctrl: warning: ")]
     assert len(lines) == 1, f"expected one stderr line, got {err!r}"
     assert lines[0].startswith("maglev-ctrl"), lines[0]
     assert "error:" in lines[0], lines[0]

@@ -134,6 +134,15 @@ def test_non_numeric_or_wrong_width_cell_is_rejected(tmp_path, row):
     assert "row 2" in msg, msg
 
 
+@pytest.mark.parametrize("row", ["1,1e308,0.01", "1,0.1,-1e5", "91,0.1,0.01", "-1e300,0,0"])
+def test_coefficients_and_angles_beyond_a_body_in_air_are_rejected(tmp_path, row):
+    """|C_y|, |C_M| > 100 or |alpha| > 90 deg: refused naming the row and the bounds (such
+    values only overflow the loads; a 1e308 coefficient once reached the trim as inf)."""
+    path = _write(tmp_path, HEADER + "0,0,0\n" + row + "\n")
+    msg = _error(path)
+    assert "row 2" in msg and "<= 100" in msg and "<= 90" in msg, msg
+
+
 def test_row_with_two_columns_is_rejected(tmp_path):
     """A data row with only two columns raises ParameterError naming the data row."""
     path = _write(tmp_path, HEADER + "0,0,0\n1,0.1\n2,0.2,0.02\n")

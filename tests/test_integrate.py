@@ -85,6 +85,15 @@ def test_moving_force_matches_closed_form(speed):
     assert np.max(exact) > 0.95 * static
 
 
+def test_moving_force_with_one_mode_per_span():
+    """One mode per span (the 1x1 Newton unknown once broke a CasADi slice): the Newmark
+    result still matches the one-mode closed form."""
+    params = paper().replace(**{"guideway.modes_per_span": 1, "guideway.n_spans": 2})
+    ds = moving_force(Model(params), 300.0, 1.0e5)
+    exact = ds.midspan_deflection_closed_form.values
+    assert np.max(np.abs(ds.midspan_deflection.values - exact)) <= 0.01 * np.max(np.abs(exact))
+
+
 def test_trimmed_start_has_no_transient():
     """At 500 km/h with aero, no irregularity, rigid guideway: the trimmed state stays put."""
     pr = paper().replace(**{"irregularity.enabled": False, "guideway.model": "rigid",

@@ -155,12 +155,13 @@ def test_aero_table_with_control_characters_is_rejected(table):
 # ---- 3. bad input: specific single-line messages ----------------------------------------------
 
 @pytest.mark.parametrize("toml, field, shown, allowed", [
-    ("[magnet]\nnominal_gap_m = 0.0", "magnet.nominal_gap_m", "0.0", "> 0 and <= 1"),
-    ("[magnet]\nnominal_gap_m = -0.01", "magnet.nominal_gap_m", "-0.01", "> 0 and <= 1"),
+    ("[magnet]\nnominal_gap_m = 0.0", "magnet.nominal_gap_m", "0.0", ">= 0.001 and <= 1"),
+    ("[magnet]\nnominal_gap_m = -0.01", "magnet.nominal_gap_m", "-0.01", ">= 0.001 and <= 1"),
     ("[vehicle]\nn_magnets = 0", "vehicle.n_magnets", "0", ">= 1 and <= 64"),
     ("[vehicle]\nbody_mass_per_length_kg_m = -1", "vehicle.body_mass_per_length_kg_m", "-1",
-     "> 0"),
-    ("[vehicle]\nmagnet_mass_kg = -5", "vehicle.magnet_mass_kg", "-5", ">= 0"),
+     ">= 10 and <= 100000"),
+    ("[vehicle]\nmagnet_mass_kg = -5", "vehicle.magnet_mass_kg", "-5",
+     ">= 0 and <= 100000"),
 ], ids=["h0=0", "h0<0", "K=0", "m_v<0", "m_w<0"])
 def test_out_of_range_message(toml, field, shown, allowed):
     """h0 <= 0, K < 1, negative masses: one line with the field, the value and the range."""

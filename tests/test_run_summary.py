@@ -235,8 +235,11 @@ def test_a_run_that_stopped_early_has_no_comfort_figures():
                  "sperling_wz_rear"):
         assert getattr(s, name) is None, name
     assert s.voltage_peak_V == float(np.abs(ds.voltage.values).max())
-    assert s.a_mid_max_departure == float(np.abs(ds.midspan_acceleration.isel(span=-1)).max())
+    # the vehicle never reached the departure girder: its maximum is not 0 but not reached
+    assert math.isnan(s.a_mid_max_departure) and s.a_mid_dominant_mode is None
+    assert "never reached span 2" in s.not_reached["a_mid_max_departure"]
     assert json.loads(json.dumps(s.to_json()))["sperling_wz"] is None
+    assert json.loads(json.dumps(s.to_json()))["a_mid_max_departure"] is None
 
 
 # ---- summary.json and the sweep -----------------------------------------------------------------

@@ -6,7 +6,10 @@ import dataclasses
 from pathlib import Path
 
 from ..errors import ParameterError
-from .common import load_params, output_folder
+from .common import check_flag, load_params, output_file, output_folder
+
+#: operating speeds of a linearisation, km/h (0: standstill)
+SPEED_RANGE_KMH = (0.0, 2000.0)
 
 __all__ = ["register"]
 
@@ -18,7 +21,8 @@ def cmd_linearize(args) -> int:
     from ..files import write_json
 
     params = load_params(args)
-    speed = 0.0 if args.speed is None else args.speed
+    speed = check_flag("--speed", 0.0 if args.speed is None else args.speed, *SPEED_RANGE_KMH,
+                       "km/h")
     out = output_folder(args.out)
     model = Model(params)
     plant = linearize(model, speed, args.at, aero=args.aero)
@@ -61,7 +65,7 @@ def _loop(args, params):
 
 def _print_tuning(t, loop, out: Path) -> None:
     up = t.ultimate
-    print(f"loop: {loop.name}")
+    print(f"loop: {t.loop.name}")     # the loop as tuned (its name says what it closes)
     print(f"  crossings ({loop.swept}): " + ", ".join(
         f"{cr.gain:.4g} ({cr.kind}, {cr.omega:.4g} rad/s)" for cr in up.crossings))
     if up.applicable:
@@ -88,7 +92,6 @@ def cmd_tune(args) -> int:
     from tqdm import tqdm
 
     from .. import RULES, tune, write_tuning_sheet
-    from ..files import write_text
     from ..physics import parameters as prm
 
     params = load_params(args)
@@ -99,9 +102,22 @@ def cmd_tune(args) -> int:
     if args.positions != 0 and not 2 <= args.positions <= 201:
         raise ParameterError(f"--positions = {args.positions} is out of range: allowed 0 (no "
                              "over-girder check) or 2 to 201")
+    check_flag("--speed", 0.0 if args.speed is None else args.speed, *SPEED_RANGE_KMH, "km/h")
+    if not args.no_check:                  # the nonlinear check run: its speed and memory
+        from ..solvers.budget import check_run
+
+        check_run(params, check_flag("--check-speed", args.check_speed,
+                                     field="simulation.speed_kmh"))
     out = output_folder(args.out)
-    stages = 6 + (2 * 4 if args.positions else 0)      # + over the girder: 2 models x 4 speeds
-    bar = tqdm(total=stages, desc="tune", unit="stage", leave=False, disable=None)
+    path = (None if args.write_params is None
+            else output_file(args.write_params, "--write-params"))
+    # linearise, sweep Kp, margins, other points, the paper's equations; over the girder: 2
+    # models x 4 speeds; the nonlinear check, again with the verdict's amplifier if tighter
+    v_check = params.verdict.check_voltage_limit_V
+    stages = 5 + (2 * 4 if args.positions else 0) + (0 if args.no_check else 1 + (
+        v_check < params.magnet.voltage_limit_V))
+    bar = tqdm(total=stages, desc="tune", unit="stage", leave=False,
+               disable=True if args.no_progress else None)      # None: on a terminal
 
     def progress(msg):
         bar.set_postfix_str(msg)
@@ -113,9 +129,8 @@ def cmd_tune(args) -> int:
     bar.close()
     write_tuning_sheet(t, out)
     _print_tuning(t, loop, out)
-    if args.write_params:
-        path = Path(args.write_params)
-        write_text(path, prm.dumps(t.tuned_params()))
+    if path is not None:
+        prm.save(t.tuned_params(), path)        # its aero.table resolves from the file
         print(f"  wrote {path} with the tuned gains")
     return 0 if t.ultimate.applicable else 5
 
@@ -147,6 +162,8 @@ def register(sub) -> None:
                     help="speed of the nonlinear verification run, km/h (default 300)")
     tu.add_argument("--check-no-aero", action="store_true", help="verification run without aero")
     tu.add_argument("--no-check", action="store_true", help="skip the nonlinear verification run")
+    tu.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a "
+                                                               "terminal otherwise)")
     tu.add_argument("--positions", type=int, default=17,
                     help="frozen vehicle positions x/L = 0..1 over a girder at which the tuned "
                          "loop is checked (0, 300, 500, 700 km/h; with the model's modes per "

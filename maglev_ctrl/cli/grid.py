@@ -8,15 +8,26 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["parse_speeds"]
+__all__ = ["parse_speeds", "MAX_SPEEDS"]
+
+#: most speeds of one grid
+MAX_SPEEDS = 100000
 
 
-def parse_speeds(text: str, name: str = "--speeds", lo: float = 0.0, hi: float = 2000.0,
-                 allow_zero: bool = False) -> np.ndarray:
+def parse_speeds(text: str, name: str = "--speeds", lo: float | None = None,
+                 hi: float | None = None, allow_zero: bool = False) -> np.ndarray:
     """``"100:700:5"`` -> 100, 105, ..., 700 (STOP included when on the grid); ``"300"`` -> 300.
 
-    Raises ParameterError naming ``name``, the value and the allowed form/range.
+    The speeds of runs are in the range of ``simulation.speed_kmh`` (1-2000 km/h);
+    ``allow_zero``: speeds of linearisations, 0 (standstill) to 2000 km/h. ``lo``, ``hi``
+    (km/h) override the range. Raises ParameterError naming ``name``, the value and the
+    allowed form/range.
     """
+    from ..physics.parameters import field_metadata
+
+    md = field_metadata("simulation.speed_kmh")
+    lo = (0.0 if allow_zero else md["lo"]) if lo is None else lo
+    hi = md["hi"] if hi is None else hi
     parts = str(text).split(":")
     try:
         nums = [float(p) for p in parts]
@@ -29,11 +40,11 @@ def parse_speeds(text: str, name: str = "--speeds", lo: float = 0.0, hi: float =
     start, stop, step = nums
     if step <= 0 or stop < start:
         raise ParameterError(f"{name} = {text!r}: needs STEP > 0 and STOP >= START")
-    low_ok = start >= lo if allow_zero else start > lo
-    if not low_ok or stop > hi:
-        raise ParameterError(f"{name} = {text!r} is out of range: speeds must be "
-                             f"{'>=' if allow_zero else '>'} {lo:g} and <= {hi:g} km/h")
-    n = int(math.floor((stop - start) / step + 1e-9)) + 1
-    if n > 100000:
-        raise ParameterError(f"{name} = {text!r}: {n} speeds is too many (at most 100000)")
+    if not (start >= lo and stop <= hi):
+        raise ParameterError(f"{name} = {text!r} is out of range: speeds must be >= {lo:g} "
+                             f"and <= {hi:g} km/h")
+    count = (stop - start) / step
+    if not math.isfinite(count) or count + 1 > MAX_SPEEDS:
+        raise ParameterError(f"{name} = {text!r}: too many speeds (at most {MAX_SPEEDS})")
+    n = math.floor(count + 1e-9) + 1
     return np.round(start + step * np.arange(n), 9)

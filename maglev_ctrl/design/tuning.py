@@ -96,6 +96,41 @@ class Tuning:
         )
 
 
+#: what the default loop's name says about the flux reference
+_CLOSED = "gap-feedback reference closed"
+
+
+def _has_gap_feedback(c) -> bool:
+    return c.gap_gain != 0.0 or c.gap_rate_gain != 0.0
+
+
+def gap_feedback_text(c) -> str:
+    """The flux reference of the controller section ``c`` in words: with gap feedback
+    (g_h, g_d) or, with g_h = g_d = 0, the constant gamma0 of the paper's flux-only law."""
+    if not _has_gap_feedback(c):
+        return ("constant flux reference gamma0 (g_h = g_d = 0: no gap feedback, the paper's "
+                "flux-only law)")
+    return (f"flux reference with gap feedback g_h = {c.gap_gain:g} A/m per m, g_d = "
+            f"{c.gap_rate_gain:g} A s/m per m")
+
+
+def _design_case(c) -> str:
+    """The paper comparison's row name of this design: "this design (gap feedback + loop
+    delay), " or what it lacks of the two."""
+    parts = ["gap feedback" if _has_gap_feedback(c) else "no gap feedback"]
+    parts += ["loop delay"] if c.loop_delay_s > 0 else []
+    return f"this design ({' + '.join(parts)}), "
+
+
+def described_loop(loop: Loop, params: prm.Parameters) -> Loop:
+    """``loop`` with a name that does not claim a gap-feedback reference the parameters do
+    not have (g_h = g_d = 0)."""
+    if _has_gap_feedback(params.controller) or _CLOSED not in loop.name:
+        return loop
+    return dataclasses.replace(loop, name=loop.name.replace(
+        _CLOSED, "no gap feedback (g_h = g_d = 0: constant flux reference, the paper's law)"))
+
+
 def assumptions(params: prm.Parameters, plant: LinearPlant) -> list[str]:
     c = params.controller
     out = [
@@ -104,8 +139,7 @@ def assumptions(params: prm.Parameters, plant: LinearPlant) -> list[str]:
         f", aero {'on' if plant.aero else 'off'}",
         f"loop delay {c.loop_delay_s * 1e3:g} ms as a Pade approximant of order {c.pade_order}"
         if c.loop_delay_s > 0 else "no loop delay (the paper's assumption 4)",
-        f"flux reference with gap feedback g_h = {c.gap_gain:g} A/m per m, g_d = "
-        f"{c.gap_rate_gain:g} A s/m per m inside the plant (physics-notes s.3)",
+        gap_feedback_text(c) + " inside the plant (physics-notes s.3)",
         "decentralised controller: the same PI(D) on every magnet; the ultimate-gain sweep "
         "changes Kp on the swept channels with Ki = Kd = 0",
         "phase and delay margins are common to all channels (characteristic loci of L = -C P)",
@@ -157,7 +191,7 @@ def tune(params: prm.Parameters, *, rule: str = "zn-pi", speed_kmh: float = 0.0,
         raise MaglevError(f"rule = {rule!r} does not exist: choose one of {', '.join(RULES)}",
                           argument="rule")
     step = progress or (lambda msg: None)
-    loop = loop or Loop()
+    loop = described_loop(loop or Loop(), params)
     model = Model(params)
     step("linearising")
     plant = linearize(model, speed_kmh, at)
@@ -336,7 +370,7 @@ def paper_comparison(params: prm.Parameters, design: Tuning | None = None) -> li
             neutral_pole_at_zero=bool(len(near0) > 0)))
     if design is not None and design.gains:
         rows.append(dict(
-            case="this design (gap feedback + loop delay), " + design.rule,
+            case=_design_case(params.controller) + design.rule,
             crossings=[c.to_json() for c in design.ultimate.crossings],
             stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None]
                             for w in design.ultimate.windows],

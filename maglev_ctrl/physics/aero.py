@@ -36,6 +36,12 @@ class AeroTable:
     source: str
 
 
+#: the table's bounds: angles of attack of a vehicle (deg), coefficients of a body in air
+#: (a coefficient of 100 is already twenty times a flat plate's; larger ones only overflow)
+ALPHA_MAX_DEG = 90.0
+COEFF_MAX = 100.0
+
+
 def load_table(path: str | Path | None = None) -> AeroTable:
     """Read a CSV table (``#`` comment lines, header ``alpha_deg,C_y,C_M``).
 
@@ -66,6 +72,10 @@ def load_table(path: str | Path | None = None) -> AeroTable:
         if len(vals) != 3 or not np.all(np.isfinite(vals)):
             raise ParameterError(f"aero.table = '{source}': data row {i - 1} {row!r} must hold "
                                  "three finite numbers")
+        if abs(vals[0]) > ALPHA_MAX_DEG or max(abs(vals[1]), abs(vals[2])) > COEFF_MAX:
+            raise ParameterError(f"aero.table = '{source}': data row {i - 1} {row!r} is out of "
+                                 f"range: allowed |alpha_deg| <= {ALPHA_MAX_DEG:g}, |C_y|, |C_M| "
+                                 f"<= {COEFF_MAX:g}")
         values.append(vals)
     if len(values) < 2:
         raise ParameterError(f"aero.table = '{source}': needs at least 2 rows, has {len(values)}")

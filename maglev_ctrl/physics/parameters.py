@@ -18,29 +18,32 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
-from .validation import check_field, check_table_path
+from .validation import check_cross_fields, check_field, check_number, check_table_path, range_text
 
 __all__ = [
     "Guideway", "Vehicle", "Magnet", "Controller", "Aero", "Irregularity", "Simulation", "Verdict",
     "Parameters", "paper", "load", "loads", "dumps", "PRESETS", "PAPER_ERRATA", "NOT_IN_PAPER",
-    "RUN_INPUT_FIELDS", "structural_text",
+    "RUN_INPUT_FIELDS", "structural_text", "save", "check_value", "field_metadata",
 ]
 
 
 def _f(default, unit: str, symbol: str, doc: str, lo=None, hi=None, lo_open=False, hi_open=False,
-       choices=None, allow_inf=False, length=None):
-    """A documented field: unit, paper symbol, meaning and allowed range. ``allow_inf``: +inf
-    is a valid value (``inf`` in TOML: "no limit"); ``length``: the field is a list of
-    floats of that many entries (``(1, None)``: one or more), each in the range."""
+       choices=None, allow_inf=False, length=None, also=None):
+    """A documented field: unit, paper symbol, meaning and allowed range (docs/model.md,
+    "Parameter ranges": what the model represents with physically sensible values).
+    ``allow_inf``: +inf is a valid value (``inf`` in TOML: "no limit"); ``also``: values
+    allowed outside the range (0 for "none"); ``length``: the field is a list of floats of
+    that many entries (``(1, None)``: one or more), each in the range."""
     return field(default=default, metadata=dict(unit=unit, symbol=symbol, doc=doc, lo=lo, hi=hi,
                                                 lo_open=lo_open, hi_open=hi_open, choices=choices,
-                                                allow_inf=allow_inf, length=length))
+                                                allow_inf=allow_inf, length=length, also=also))
 
 
 @dataclass(frozen=True)
@@ -49,14 +52,15 @@ class Guideway:
 
     model: str = _f("modal", "-", "-", "'modal': N simple spans in modal coordinates; "
                     "'rigid': no girder deflection", choices=("modal", "rigid"))
-    n_spans: int = _f(12, "-", "N", "number of spans (the paper runs 12 spans, 300 m)", 1, 1000)
-    span_length_m: float = _f(25.0, "m", "L", "span length (Table 1)", 0.0, None, lo_open=True)
+    n_spans: int = _f(12, "-", "N", "number of spans (the paper runs 12 spans, 300 m; memory and output grow with "
+                   "the route length and the spans: see --max-memory)", 1, 1000)
+    span_length_m: float = _f(25.0, "m", "L", "span length (Table 1)", 1.0, 200.0)
     flexural_rigidity_Nm2: float = _f(2.5e10, "N m^2", "EI", "flexural rigidity (Table 1 prints "
-                                      "2.5e7 kN m^2)", 0.0, None, lo_open=True)
+                                      "2.5e7 kN m^2)", 1e6, 1e13)
     mass_per_length_kg_m: float = _f(3760.0, "kg/m", "m", "girder mass per unit length (Table 1: "
-                                     "3.76 t/m)", 0.0, None, lo_open=True)
+                                     "3.76 t/m)", 50.0, 1e5)
     damping_Ns_m2: float = _f(15.4e3, "N s/m^2", "c", "girder damping per unit length (Table 1: "
-                              "15.4 kN s/m/m)", 0.0, None)
+                              "15.4 kN s/m/m)", 0.0, 1e8)
     modes_per_span: int = _f(3, "-", "n", "assumed modes sin(n pi x/L) per span, eq 10 (not "
                              "in the paper; what 3 modes miss, and why every stability verdict "
                              "is re-checked with one more: docs/model.md s.9)", 1, 20)
@@ -74,8 +78,8 @@ class Guideway:
                                         "'rayleigh'", 0.0, 1.0, hi_open=True, length=(2, 2))
     rayleigh_frequencies_hz: tuple = _f((6.0, 100.0), "Hz", "f_a, f_b", "the two frequencies "
                                         "of the Rayleigh fit (mass- and stiffness-proportional "
-                                        "damping), with damping_model = 'rayleigh'", 0.0, None,
-                                        lo_open=True, length=(2, 2))
+                                        "damping), with damping_model = 'rayleigh'", 0.01, 1e4,
+                                        length=(2, 2))
 
     def rayleigh_coefficients(self) -> tuple[float, float]:
         """(a, b) of C = a M + b K (1/s, s): zeta(w) = a/(2w) + b w/2 is zeta_a, zeta_b at
@@ -90,24 +94,24 @@ class Guideway:
 class Vehicle:
     """Rigid levitation frame + rigid car body, both in heave and pitch (Table 2, eqs 3-4)."""
 
-    length_m: float = _f(25.0, "m", "l", "car (and levitation frame) length (Table 2)", 0.0, None,
-                         lo_open=True)
+    length_m: float = _f(25.0, "m", "l", "car (and levitation frame) length (Table 2)", 1.0,
+                         200.0)
     n_magnets: int = _f(8, "-", "K", "number of magnets (magnetic wheels) (Table 2)", 1, 64)
     frame_mass_per_length_kg_m: float = _f(1200.0, "kg/m", "m_b", "levitation-frame mass per "
-                                           "unit length (Table 2)", 0.0, None, lo_open=True)
+                                           "unit length (Table 2)", 10.0, 1e5)
     body_mass_per_length_kg_m: float = _f(600.0, "kg/m", "m_v", "car-body mass per unit length "
-                                          "(Table 2)", 0.0, None, lo_open=True)
-    magnet_mass_kg: float = _f(200.0, "kg", "m_w", "lumped mass of one magnet (Table 2)", 0.0, None)
+                                          "(Table 2)", 10.0, 1e5)
+    magnet_mass_kg: float = _f(200.0, "kg", "m_w", "lumped mass of one magnet (Table 2)", 0.0,
+                               1e5)
     suspension_damping_Ns_m2: float = _f(4.1e3, "N s/m^2", "c_v", "secondary damping per metre "
                                          "of car length (Table 2 prints N s/m; eq 3 multiplies "
-                                         "by l)", 0.0, None)
+                                         "by l)", 0.0, 1e8)
     suspension_stiffness_N_m2: float = _f(7.5e3, "N/m^2", "k_v", "secondary stiffness per metre "
-                                          "of car length (Table 2 prints N/m)", 0.0, None,
-                                          lo_open=True)
+                                          "of car length (Table 2 prints N/m)", 1.0, 1e9)
     magnet_spacing_m: float = _f(3.125, "m", "d", "distance between neighbouring magnets "
-                                 "(not in the paper; default l/K)", 0.0, None, lo_open=True)
-    gravity_m_s2: float = _f(9.81, "m/s^2", "g", "gravitational acceleration", 0.0, None,
-                             lo_open=True)
+                                 "(not in the paper; default l/K)", 0.05, 200.0)
+    gravity_m_s2: float = _f(9.81, "m/s^2", "g", "gravitational acceleration (1-30: the Moon "
+                             "to Jupiter)", 1.0, 30.0)
 
 
 @dataclass(frozen=True)
@@ -115,13 +119,14 @@ class Magnet:
     """Magnet flux circuit (eqs 5-6, Table 2 with units corrected, Table 3 gap)."""
 
     nominal_current_A: float = _f(25.0, "A", "i0", "nominal coil current (Table 2 prints "
-                                  "'i0 (Ohm) = 25': units swapped)", 0.0, None, lo_open=True)
+                                  "'i0 (Ohm) = 25': units swapped)", 0.1, 1e5)
     coil_resistance_ohm: float = _f(1.0, "Ohm", "R0", "coil resistance (Table 2 prints "
-                                    "'R0 (A) = 1.0': units swapped)", 0.0, None, lo_open=True)
-    nominal_gap_m: float = _f(0.030, "m", "h0", "nominal (static) levitation gap (Table 3)", 0.0,
-                              1.0, lo_open=True)
+                                    "'R0 (A) = 1.0': units swapped)", 1e-4, 1e4)
+    nominal_gap_m: float = _f(0.030, "m", "h0", "nominal (static) levitation gap (Table 3)", 1e-3,
+                              1.0)
     contact_gap_m: float = _f(0.001, "m", "h_min", "a gap at or below this is magnet-rail "
-                              "contact and stops a run (not in the paper)", 0.0, None)
+                              "contact and stops a run (not in the paper; must "
+                              "be below nominal_gap_m)", 0.0, 1.0)
     voltage_limit_V: float = _f(float("inf"), "V", "V_max", "coil voltage saturation |V| <= "
                                 "V_max of the magnet's power amplifier, after the loop delay "
                                 "(not in the paper, which has none: inf, the paper's ideal "
@@ -130,11 +135,10 @@ class Magnet:
                                 "current_limit_A finite the amplifier is a two-quadrant chopper "
                                 "(V of either sign, current never negative: an attractive magnet "
                                 "cannot push) and the integral has anti-windup; must exceed "
-                                "V0 = R0 i0", 0.0, None, lo_open=True, allow_inf=True)
+                                "V0 = R0 i0", 1e-3, 1e12, allow_inf=True)
     current_limit_A: float = _f(float("inf"), "A", "i_max", "coil current limit of the power "
                                 "amplifier, held while the voltage limit allows (inf: no "
-                                "limit; must exceed i0)", 0.0, None, lo_open=True,
-                                allow_inf=True)
+                                "limit; must exceed i0)", 1e-3, 1e12, allow_inf=True)
 
 
 @dataclass(frozen=True)
@@ -153,20 +157,21 @@ class Controller:
     """
 
     kp: float = _f(56.25, "V m/A", "K_p", "proportional gain on the flux error (Table 3: 0.043 "
-                   "for the paper's law)", 0.0, None)
+                   "for the paper's law)", 0.0, 1e9)
     ki: float = _f(8165.0, "V m/(A s)", "K_i", "integral gain on the flux error (Table 3: 0.34)",
-                   0.0, None)
+                   0.0, 1e12)
     gap_gain: float = _f(1.51e4, "A/m per m", "g_h", "flux reference per metre of gap error "
-                         "(0: the paper's law)", 0.0, None)
+                         "(0: the paper's law)", 0.0, 1e12)
     gap_rate_gain: float = _f(1.12e3, "A s/m per m", "g_d", "flux reference per m/s of gap "
-                              "rate (0: the paper's law)", 0.0, None)
+                              "rate (0: the paper's law)", 0.0, 1e12)
     kd: float = _f(0.0, "V m s/A", "K_d", "derivative gain on the flux error, filtered by "
                    "1/(1 + s T_f) (0: no derivative states in the model; Z-N PID rules set it)",
-                   0.0, None)
+                   0.0, 1e9)
     derivative_filter_s: float = _f(1e-3, "s", "T_f", "time constant of the derivative filter",
-                                    0.0, 1.0, lo_open=True)
+                                    1e-6, 1.0)
     loop_delay_s: float = _f(0.002, "s", "tau", "sensor-to-actuator loop delay (the paper "
-                             "neglects it, assumption 4)", 0.0, 0.1)
+                             "neglects it, assumption 4; 0: no delay states)",
+                             1e-5, 0.1, also=(0.0,))
     pade_order: int = _f(3, "-", "-", "order of the Pade approximant of the loop delay (3: "
                          "K_cr within 0.01 % of order 6; order 1 misplaces it by 26 %)", 1, 8)
     antiwindup_tracking_s: float = _f(0.005, "s", "T_t", "tracking time constant of the "
@@ -174,7 +179,7 @@ class Controller:
                                       "(z' = e + (V - V_cmd)/(K_i T_t) while the amplifier "
                                       "limits V; between the loop delay and K_p/K_i; inf: no "
                                       "anti-windup; used only with a finite magnet.voltage_"
-                                      "limit_V or current_limit_A)", 0.0, None, lo_open=True,
+                                      "limit_V or current_limit_A)", 1e-6, 1e3,
                                       allow_inf=True)
 
 
@@ -186,12 +191,12 @@ class Aero:
     scale: float = _f(1.0, "-", "-", "factor on both coefficient tables", 0.0, 1.0e3)
     table: str = _f("", "-", "C_y(alpha), C_M(alpha)", "CSV file with columns alpha_deg, C_y, "
                     "C_M (alpha strictly increasing); empty: the shipped illustrative table")
-    air_density_kg_m3: float = _f(1.225, "kg/m^3", "rho", "air density (not in the paper)", 0.0,
-                                  None, lo_open=True)
+    air_density_kg_m3: float = _f(1.225, "kg/m^3", "rho", "air density (not in the paper)", 0.01,
+                                  10.0)
     frontal_area_m2: float = _f(12.0, "m^2", "S", "frontal (reference) area (not in the paper)",
-                                0.0, None, lo_open=True)
+                                0.1, 1000.0)
     reference_height_m: float = _f(4.0, "m", "h_v", "reference length of the pitching moment "
-                                   "(not in the paper)", 0.0, None, lo_open=True)
+                                   "(not in the paper)", 0.1, 100.0)
     applied_to: str = _f("car_body", "-", "-", "body the loads act on: 'car_body' (physical) or "
                          "'frame' (eq 3 as printed)", choices=("car_body", "frame"))
     heave_induced_angle: bool = _f(False, "-", "-", "add -du/dt / v of the loaded body to the "
@@ -204,40 +209,46 @@ class Irregularity:
 
     enabled: bool = _f(True, "-", "-", "apply the rail irregularity")
     seed: int = _f(1, "-", "-", "random seed of the phases and frequencies", 0, 2**32 - 1)
-    psd_amplitude: float = _f(1.5e-7, "m^2 rad/m (printed m)", "A_v", "PSD level, eq 14", 0.0,
-                              None)
-    omega_r_rad_m: float = _f(2.06e-6, "rad/m", "Omega_r", "PSD corner, eq 14", 0.0, None,
-                              lo_open=True)
-    omega_c_rad_m: float = _f(0.825, "rad/m", "Omega_c", "PSD corner, eq 14", 0.0, None,
-                              lo_open=True)
-    wavelength_min_m: float = _f(1.0, "m", "-", "shortest sampled wavelength (not in the paper)",
-                                 0.0, None, lo_open=True)
+    psd_amplitude: float = _f(1.5e-7, "m^2 rad/m (printed m)", "A_v", "PSD level, eq 14 (1e4 x the paper's "
+                              "makes the magnets hit the rail at 300 km/h)", 0.0, 1.0)
+    omega_r_rad_m: float = _f(2.06e-6, "rad/m", "Omega_r", "PSD corner, eq 14", 1e-12,
+                              100.0)
+    omega_c_rad_m: float = _f(0.825, "rad/m", "Omega_c", "PSD corner, eq 14", 1e-6,
+                              100.0)
+    wavelength_min_m: float = _f(1.0, "m", "-", "shortest sampled wavelength (not in the paper; "
+                                 "the profile is tabulated at 1/50 of it along the route)", 0.05,
+                                 1e4)
     wavelength_max_m: float = _f(80.0, "m", "-", "longest sampled wavelength (not in the paper)",
-                                 0.0, None, lo_open=True)
-    n_components: int = _f(400, "-", "-", "number of harmonic components", 1, 100000)
+                                 0.05, 1e4)
+    n_components: int = _f(400, "-", "-", "number of harmonic components (the profile "
+                           "is tabulated along the route at every model build: 4000 take 4 s "
+                           "on two spans)", 1, 20000)
     taper_m: float = _f(10.0, "m", "-", "length over which the profile ramps in from zero at "
-                        "the front magnet's start position (trimmed start)", 0.0, None)
+                        "the front magnet's start position (trimmed start)", 0.0, 1e4)
 
 
 @dataclass(frozen=True)
 class Simulation:
     """Run set-up and the Newmark-consistent collocation (paper: dt = 1 ms, tol 1e-3)."""
 
-    speed_kmh: float = _f(300.0, "km/h", "v", "constant vehicle speed", 0.0, 2000.0, lo_open=True)
-    dt_s: float = _f(1e-3, "s", "Delta t", "time step (the paper uses 1 ms)", 0.0, 0.1,
-                     lo_open=True)
+    speed_kmh: float = _f(300.0, "km/h", "v", "constant vehicle speed (below 1 km/h a "
+                          "crossing is hours of model time; standstill: linearize)", 1.0, 2000.0)
+    dt_s: float = _f(1e-3, "s", "Delta t", "time step (the paper uses 1 ms; Newmark's average "
+                     "acceleration is stable at any step, accuracy: docs/model.md)", 1e-6, 0.1)
     newmark_beta: float = _f(0.25, "-", "beta", "Newmark beta (1/4: average acceleration)", 0.0,
                              0.5, lo_open=True)
     newmark_gamma: float = _f(0.5, "-", "gamma", "Newmark gamma; the first-order states use "
                               "the same weight (trapezoidal rule for 1/2)", 0.5, 1.0)
     unbalanced_tol: float = _f(1e-6, "-", "-", "Newton stops when the RMS of the scaled "
                                "residual (unbalanced forces / G0, see docs/model.md) is below "
-                               "this (the paper: 1e-3)", 0.0, 1.0, lo_open=True)
+                               "this (the paper: 1e-3; one the step cannot meet, "
+                               "e.g. below round-off, stops the run: exit 4)", 0.0, 1.0,
+                               lo_open=True)
     max_newton_iter: int = _f(8, "-", "-", "Newton iterations per step at most", 1, 50)
     approach_m: float = _f(25.0, "m", "-", "rigid approach ahead of span 1: distance from the "
-                           "front magnet to span 1 at t = 0", 0.0, None)
+                           "front magnet to span 1 at t = 0", 0.0, 1e4)
     departure_m: float = _f(0.0, "m", "-", "rigid run-out after the rear magnet leaves the "
-                            "last span", 0.0, None)
+                            "last span", 0.0, 1e4)
     paper_literal: bool = _f(False, "-", "-", "reproduce the printed equations (eq 8 gap sign, "
                              "no girder deflection in the gap); for comparison only")
 
@@ -251,18 +262,19 @@ class Verdict:
     """
 
     ms_max: float = _f(2.0, "-", "M_s", "largest peak sensitivity max |S(jw)| accepted (6 dB)",
-                       1.0, None)
+                       1.0, 100.0)
     pm_min_deg: float = _f(30.0, "deg", "PM", "smallest phase margin accepted", 0.0, 180.0)
     gm_upper_min: float = _f(2.0, "-", "GM", "smallest upper gain margin accepted (a factor "
-                             "on the controller)", 1.0, None)
+                             "on the controller)", 1.0, 100.0)
     gm_lower_max: float = _f(0.5, "-", "GM_l", "largest lower gain margin accepted (the "
                              "controller may drop to this factor)", 0.0, 1.0)
     delay_margin_min_fraction: float = _f(0.5, "-", "-", "smallest delay margin accepted, as a "
-                                          "fraction of controller.loop_delay_s", 0.0, None)
+                                          "fraction of controller.loop_delay_s", 0.0,
+                                          100.0)
     check_voltage_limit_V: float = _f(440.0, "V", "V_max", "the amplifier every verdict is "
                                       "re-checked with (440 V: a chopper on a 440 V DC link, a "
-                                      "common EMS figure; inf: no re-check)", 0.0, None,
-                                      lo_open=True, allow_inf=True)
+                                      "common EMS figure; inf: no re-check)", 1e-3, 1e12,
+                                      allow_inf=True)
     saturation_max_fraction: float = _f(0.01, "-", "-", "largest fraction of the time an "
                                         "amplifier may spend saturated", 0.0, 1.0)
 
@@ -335,57 +347,34 @@ class Parameters:
 
     # ---- validation ----------------------------------------------------------------------
     def validate(self) -> None:
-        """Check every field's type and range and the cross-field constraints."""
+        """Check every field's type and range and the cross-field constraints
+        (:func:`~maglev_ctrl.physics.validation.check_cross_fields`)."""
         for sec_name, cls in SECTIONS.items():
             sec = getattr(self, sec_name)
             if not isinstance(sec, cls):
                 raise ParameterError(f"section '{sec_name}' must be a {cls.__name__}")
             for f in dataclasses.fields(cls):
                 check_field(f"{sec_name}.{f.name}", f, getattr(sec, f.name))
-        v = self.vehicle
-        extent = (v.n_magnets - 1) * v.magnet_spacing_m
-        if extent > v.length_m:
-            raise ParameterError(
-                f"vehicle.magnet_spacing_m = {v.magnet_spacing_m:g} puts the magnets over "
-                f"{extent:g} m: (K-1) d must be <= vehicle.length_m = {v.length_m:g} m")
         check_table_path(self.aero.table)
-        ir = self.irregularity
-        if ir.wavelength_min_m >= ir.wavelength_max_m:
-            raise ParameterError(
-                f"irregularity.wavelength_min_m = {ir.wavelength_min_m:g} must be < "
-                f"irregularity.wavelength_max_m = {ir.wavelength_max_m:g}")
-        c = self.controller
-        if self.simulation.paper_literal and (c.gap_gain != 0 or c.gap_rate_gain != 0):
-            raise ParameterError(
-                "simulation.paper_literal = true needs controller.gap_gain = 0 and "
-                "controller.gap_rate_gain = 0 (the printed law has no gap feedback)")
-        _check_damping(self.guideway)
+        check_cross_fields(self)
 
 
-def _check_damping(g: Guideway) -> None:
-    """A 'modal' list covers every mode; Rayleigh: distinct frequencies, every mode's ratio in
-    [0, 1) (under-critical; omega_n = (n pi/L)^2 sqrt(EI/m), eq 11)."""
-    z, (fa, fb) = g.modal_damping_ratio, g.rayleigh_frequencies_hz
-    if g.damping_model == "modal" and 1 < len(z) < g.modes_per_span:
-        raise ParameterError(f"guideway.modal_damping_ratio = {list(z)!r} has {len(z)} values "
-                             f"for guideway.modes_per_span = {g.modes_per_span}: give one or "
-                             "one per mode")
-    if g.damping_model != "rayleigh":
-        return
-    if fa == fb:
-        raise ParameterError(f"guideway.rayleigh_frequencies_hz = {[fa, fb]!r}: the two "
-                             "frequencies must differ")
-    a, b = g.rayleigh_coefficients()
-    for n in range(1, g.modes_per_span + 1):
-        w = (n * math.pi / g.span_length_m) ** 2 * math.sqrt(g.flexural_rigidity_Nm2
-                                                             / g.mass_per_length_kg_m)
-        zeta = a / (2 * w) + b * w / 2
-        if not 0.0 <= zeta < 1.0:
-            raise ParameterError(
-                f"guideway.rayleigh_damping_ratios = {list(g.rayleigh_damping_ratios)!r} at "
-                f"guideway.rayleigh_frequencies_hz = {[fa, fb]!r} give mode {n} "
-                f"({w / (2 * math.pi):.4g} Hz) the damping ratio {zeta:.4g}: allowed >= 0 and "
-                "< 1 for every mode")
+def field_metadata(name: str):
+    """The metadata (unit, range, ...) of the field ``section.field``."""
+    sec, _, fld = name.partition(".")
+    cls = SECTIONS.get(sec)
+    for f in dataclasses.fields(cls) if cls else ():
+        if f.name == fld:
+            return f.metadata
+    raise ParameterError(f"unknown parameter '{name}'")
+
+
+def check_value(name: str, value, argument: str | None = None) -> float:
+    """A value meant for the field ``section.field`` (a command-line flag, a function
+    argument) checked against that field's range before any work; ParameterError naming
+    ``name`` and ``argument``. Returns the value."""
+    check_number(name, field_metadata(name), value, argument=argument)
+    return value
 
 
 PAPER_ERRATA = (
@@ -433,10 +422,11 @@ def loads(text: str, base_dir: Path | None = None, source: str = "<string>") -> 
     """Parameters from TOML text; missing keys take the ``paper`` preset's values.
 
     Unknown sections or keys are rejected. A relative ``aero.table`` path is taken relative
-    to ``base_dir``.
+    to ``base_dir``. A leading UTF-8 byte-order mark (as some Windows editors write) is
+    accepted.
     """
     try:
-        data = tomllib.loads(text)
+        data = tomllib.loads(text[1:] if text.startswith("\ufeff") else text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{source}: not valid TOML: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - e.g. a NUL byte: still the user's file
@@ -483,7 +473,7 @@ def load(path: str | Path) -> Parameters:
     """Parameters from a TOML file (see :func:`loads`)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")          # a byte-order mark is accepted
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise ParameterError(f"cannot read parameter file '{path}': "
                              f"{getattr(exc, 'strerror', None) or exc}") from None
@@ -510,19 +500,53 @@ def _toml_value(value: Any) -> str:
     return '"' + "".join(out) + '"'
 
 
-def dumps(params: Parameters) -> str:
-    """The complete TOML of ``params``, every key with its unit, symbol and meaning."""
+def _table_for(table: str, base_dir: Path | None) -> str:
+    """``aero.table`` as written into a file in ``base_dir``: relative to that folder when
+    the table lies inside it (the folder can be moved with its table), else absolute."""
+    if not table or base_dir is None:
+        return table
+    path = Path(os.path.abspath(table))
+    base = Path(os.path.abspath(base_dir))
+    try:
+        return path.relative_to(base).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def dumps(params: Parameters, base_dir: str | Path | None = None, comments: bool = True) -> str:
+    """The complete TOML of ``params``, every key with its unit, symbol, meaning and range.
+
+    ``base_dir``: the folder of the file the text is written to; a relative ``aero.table``
+    is then written so that it resolves from that file (see :func:`save`). Without it the
+    path is written as held (relative paths relative to the current folder). ``comments``
+    False: the values alone (what a hash of the parameters should see)."""
     lines = ["# maglev_ctrl parameters (SI units; speed in km/h). Load with --params FILE.", ""]
     for sec_name, cls in SECTIONS.items():
         sec = getattr(params, sec_name)
-        lines.append(f"[{sec_name}]  # {cls.__doc__.strip().splitlines()[0]}")
+        lines.append(f"[{sec_name}]" + (f"  # {cls.__doc__.strip().splitlines()[0]}"
+                                         if comments else ""))
         for f in dataclasses.fields(cls):
             md = f.metadata
             sym = f" {md['symbol']}," if md["symbol"] not in ("-", "") else ""
-            lines.append(f"{f.name} = {_toml_value(getattr(sec, f.name))}  #{sym} "
-                         f"[{md['unit']}] {md['doc']}")
+            value = getattr(sec, f.name)
+            if sec_name == "aero" and f.name == "table":
+                value = _table_for(value, base_dir)
+            allowed = f" (allowed {range_text(md)})" if md["lo"] is not None else ""
+            lines.append(f"{f.name} = {_toml_value(value)}" + (
+                f"  #{sym} [{md['unit']}] {md['doc']}{allowed}" if comments else ""))
         lines.append("")
     return "\n".join(lines)
+
+
+def save(params: Parameters, path: str | Path) -> Path:
+    """Write ``params`` as a TOML file (atomically) that loads back from wherever it is read:
+    its ``aero.table`` relative to the file's folder when the table is inside it, else
+    absolute. Returns the path."""
+    from ..files import write_text
+
+    path = Path(path)
+    write_text(path, dumps(params, base_dir=path.parent))
+    return path
 
 
 #: fields that reach the compiled model functions as run-time inputs (``RunInputs``), not as

@@ -1,9 +1,14 @@
-"""Checks of single parameter fields against their metadata (type, range, list length).
+"""Checks of parameter values: single fields against their metadata, and the cross-field
+constraints that keep a run meaningful.
 
 :mod:`~maglev_ctrl.physics.parameters` declares each field with its unit, symbol, meaning and
 allowed range; the functions here read that metadata and raise
 :class:`~maglev_ctrl.errors.ParameterError` with one line naming the field, the value and
-the allowed range.
+the allowed range. The ranges are what the model can represent with physically sensible
+values (docs/model.md, "Parameter ranges"); :func:`check_cross_fields` adds the constraints
+between fields (contact gap below the nominal gap, the re-check amplifier above the static point,
+the guideway at least as long as the magnet array, the model's state count, Newmark's
+stability limit when beta < gamma/2).
 """
 
 from __future__ import annotations
@@ -14,7 +19,14 @@ from typing import Any
 
 from ..errors import ParameterError
 
-__all__ = ["check_field", "check_table_path", "range_text"]
+__all__ = ["check_field", "check_number", "check_table_path", "range_text",
+           "check_cross_fields", "window_spans", "state_count", "MAX_STATES"]
+
+#: most unknowns (second-order DOFs + first-order states) of the model's Newmark step: the
+#: step solves a dense Newton system of this size at every step, and building its generated C
+#: code grows with the square of it (measured: 84 states 7 s, 164 states 34 s and 0.6 GB,
+#: 274 states 64 s and 1.4 GB; docs/model.md, "Parameter ranges")
+MAX_STATES = 300
 
 
 def _check_list(name: str, f: dataclasses.Field, value: Any) -> None:
@@ -28,27 +40,42 @@ def _check_list(name: str, f: dataclasses.Field, value: Any) -> None:
         want = f"{lo_n}" if lo_n == hi_n else f"at least {lo_n}"
         raise ParameterError(f"{name} = {list(value)!r} needs {want} value(s)")
     for v in value:
-        _check_number(name, md, v)
+        check_number(name, md, v)
 
 
-def _check_number(name: str, md, value) -> None:
+def _shown(value) -> str:
+    """A value as the message shows it: floats in full, huge integers abbreviated."""
+    if isinstance(value, int) and not isinstance(value, bool) and len(str(value)) > 20:
+        return f"{str(value)[:20]}... ({len(str(value))} digits)"
+    return repr(value)
+
+
+def check_number(name: str, md, value, argument: str | None = None) -> None:
+    """``value`` against the range in ``md`` (the field metadata keys ``lo, hi, lo_open,
+    hi_open, allow_inf, also, unit``); ParameterError naming ``name`` (and ``argument``)."""
     try:
         finite = math.isfinite(value)
     except OverflowError:  # an integer too large for a float
         finite = False
+    except TypeError:
+        raise ParameterError(f"{name} = {value!r} has the wrong type: expected a number",
+                             argument=argument) from None
     if not finite and not (md.get("allow_inf") and value == math.inf):
-        shown = value if isinstance(value, float) else f"{str(value)[:20]}... ({len(str(value))} digits)"
-        raise ParameterError(f"{name} = {shown} must be a finite number of float range"
-                             + (" (or inf: no limit)" if md.get("allow_inf") else ""))
+        raise ParameterError(f"{name} = {_shown(value)} must be a finite number: allowed "
+                             f"{range_text(md)} ({md['unit']})", argument=argument)
+    if value in (md.get("also") or ()):
+        return
     lo, hi = md.get("lo"), md.get("hi")
-    bad = ((lo is not None and (value <= lo if md["lo_open"] else value < lo))
-           or (hi is not None and (value >= hi if md["hi_open"] else value > hi)))
+    bad = value != math.inf and (
+        (lo is not None and (value <= lo if md.get("lo_open") else value < lo))
+        or (hi is not None and (value >= hi if md.get("hi_open") else value > hi)))
     if bad:
-        raise ParameterError(f"{name} = {value!r} is out of range: allowed {range_text(md)}"
-                             f" ({md['unit']})")
+        raise ParameterError(f"{name} = {_shown(value)} is out of range: allowed "
+                             f"{range_text(md)} ({md['unit']})", argument=argument)
 
 
 def check_field(name: str, f: dataclasses.Field, value: Any) -> None:
+    """One field's type, choice and range (``name``: ``section.field``)."""
     md = f.metadata
     if md.get("length"):
         return _check_list(name, f, value)
@@ -66,7 +93,7 @@ def check_field(name: str, f: dataclasses.Field, value: Any) -> None:
         raise ParameterError(f"{name} = {value!r} is not allowed: choose one of "
                              + ", ".join(repr(c) for c in md["choices"]))
     if want in (int, float):
-        _check_number(name, md, value)
+        check_number(name, md, value)
 
 
 def check_table_path(path: str) -> None:
@@ -75,13 +102,148 @@ def check_table_path(path: str) -> None:
 
 
 def range_text(md) -> str:
+    """The allowed range as the messages and ``params show`` state it: ``>= 1 and <= 200``,
+    with ``0 or`` for an extra allowed value and ``or inf`` where inf means no limit."""
     lo, hi = md.get("lo"), md.get("hi")
     parts = []
     if lo is not None:
-        parts.append(f"{'>' if md['lo_open'] else '>='} {lo:g}")
+        parts.append(f"{'>' if md.get('lo_open') else '>='} {lo:g}")
     if hi is not None:
-        parts.append(f"{'<' if md['hi_open'] else '<='} {hi:g}")
-    return " and ".join(parts) if parts else "any value"
+        parts.append(f"{'<' if md.get('hi_open') else '<='} {hi:g}")
+    text = " and ".join(parts) if parts else "any value"
+    also = md.get("also") or ()
+    if also:
+        text = " or ".join(f"{a:g}" for a in also) + " or " + text
+    if md.get("allow_inf"):
+        text += " or inf (no limit)"
+    return text
 
 
-# ---- presets ---------------------------------------------------------------------------------
+# ---- cross-field constraints ------------------------------------------------------------------
+
+def window_spans(params) -> int:
+    """Spans under the magnets at any time, the Newmark model's window (``Model.layout.
+    n_window``): ``floor((K-1) d / L) + 2``."""
+    offsets = params.magnet_offsets_m
+    return math.floor((max(offsets) - min(offsets)) / params.guideway.span_length_m) + 2
+
+
+def state_count(params) -> tuple[int, int]:
+    """``(second-order DOFs, first-order states)`` of the Newmark model: vehicle heave and
+    pitch of frame and body plus the window's girder modes; per magnet the flux, the
+    flux-error integral, the derivative filter (kd > 0) and the Pade states of the delay."""
+    g, c, K = params.guideway, params.controller, params.vehicle.n_magnets
+    n2 = 4 + window_spans(params) * g.modes_per_span
+    n1 = K * (2 + (1 if c.kd > 0 else 0) + (c.pade_order if c.loop_delay_s > 0 else 0))
+    return n2, n1
+
+
+def check_cross_fields(params) -> None:
+    """The constraints between fields; ParameterError (one line) naming both fields."""
+    v, mg, ir = params.vehicle, params.magnet, params.irregularity
+    extent = (v.n_magnets - 1) * v.magnet_spacing_m
+    if extent > v.length_m:
+        raise ParameterError(
+            f"vehicle.magnet_spacing_m = {v.magnet_spacing_m:g} puts the magnets over "
+            f"{extent:g} m: (K-1) d must be <= vehicle.length_m = {v.length_m:g} m")
+    g = params.guideway
+    if g.n_spans * g.span_length_m < extent:
+        raise ParameterError(
+            f"guideway.n_spans = {g.n_spans} spans of {g.span_length_m:g} m are shorter than "
+            f"the magnet array ((K-1) d = {extent:g} m): the vehicle never stands on the "
+            "girders alone; add spans")
+    if ir.wavelength_min_m >= ir.wavelength_max_m:
+        raise ParameterError(
+            f"irregularity.wavelength_min_m = {ir.wavelength_min_m:g} must be < "
+            f"irregularity.wavelength_max_m = {ir.wavelength_max_m:g}")
+    c = params.controller
+    if params.simulation.paper_literal and (c.gap_gain != 0 or c.gap_rate_gain != 0):
+        raise ParameterError(
+            "simulation.paper_literal = true needs controller.gap_gain = 0 and "
+            "controller.gap_rate_gain = 0 (the printed law has no gap feedback)")
+    if not mg.contact_gap_m < mg.nominal_gap_m:
+        raise ParameterError(
+            f"magnet.contact_gap_m = {mg.contact_gap_m:g} m must be < magnet.nominal_gap_m = "
+            f"{mg.nominal_gap_m:g} m (the vehicle would start in contact)")
+    _check_amplifier(params)
+    _check_damping(g)
+    _check_states(params)
+    _check_newmark_stability(params)
+
+
+def _check_amplifier(params) -> None:
+    """The amplifier every verdict is re-checked with holds the static operating point:
+    ``verdict.check_voltage_limit_V > V0 = R0 i0`` (the model's own limits are checked when
+    its plant is built, ``plant._check_limits``)."""
+    mg, vmax = params.magnet, params.verdict.check_voltage_limit_V
+    v0 = mg.coil_resistance_ohm * mg.nominal_current_A
+    if not vmax > v0:
+        raise ParameterError(f"verdict.check_voltage_limit_V = {vmax:g} V must be > V0 = R0 i0 "
+                             f"= {v0:g} V (the static coil voltage; inf: no re-check)")
+
+
+def _check_states(params) -> None:
+    n2, n1 = state_count(params)
+    if n2 + n1 > MAX_STATES:
+        g = params.guideway
+        raise ParameterError(
+            f"guideway.modes_per_span = {g.modes_per_span} on {window_spans(params)} spans "
+            f"under the vehicle (guideway.span_length_m = {g.span_length_m:g}) and "
+            f"{params.vehicle.n_magnets} magnets give {n2 + n1} model states: allowed <= "
+            f"{MAX_STATES} (fewer modes, longer spans or fewer magnets)")
+
+
+def _omega_max(params) -> float:
+    """The highest undamped natural frequency the parameters state, rad/s: the top girder
+    mode (eq 11) and the car body on its suspension."""
+    g, v = params.guideway, params.vehicle
+    w_girder = 0.0
+    if g.model == "modal":
+        w_girder = ((g.modes_per_span * math.pi / g.span_length_m) ** 2
+                    * math.sqrt(g.flexural_rigidity_Nm2 / g.mass_per_length_kg_m))
+    w_body = math.sqrt(v.suspension_stiffness_N_m2 / v.body_mass_per_length_kg_m)
+    return max(w_girder, w_body)
+
+
+def _check_newmark_stability(params) -> None:
+    """Newmark with gamma >= 1/2 and beta >= gamma/2 is unconditionally stable (the default
+    average acceleration, 1/4 and 1/2); with beta < gamma/2 it is stable for omega dt <=
+    1 / sqrt(gamma/2 - beta) (undamped bound, the safe side), which the highest mode must
+    meet. Accuracy is not checked here."""
+    s = params.simulation
+    if s.newmark_beta >= s.newmark_gamma / 2:
+        return
+    limit = 1.0 / math.sqrt(s.newmark_gamma / 2 - s.newmark_beta)
+    w = _omega_max(params)
+    if w * s.dt_s > limit:
+        raise ParameterError(
+            f"simulation.dt_s = {s.dt_s:g} s is beyond Newmark's stability limit for "
+            f"simulation.newmark_beta = {s.newmark_beta:g} < gamma/2: the highest mode "
+            f"({w / (2 * math.pi):.4g} Hz) needs dt <= {limit / w:.3g} s (or beta >= "
+            f"gamma/2, unconditionally stable)")
+
+
+def _check_damping(g) -> None:
+    """A 'modal' list covers every mode; Rayleigh: distinct frequencies, every mode's ratio in
+    [0, 1) (under-critical; omega_n = (n pi/L)^2 sqrt(EI/m), eq 11)."""
+    z, (fa, fb) = g.modal_damping_ratio, g.rayleigh_frequencies_hz
+    if g.damping_model == "modal" and 1 < len(z) < g.modes_per_span:
+        raise ParameterError(f"guideway.modal_damping_ratio = {list(z)!r} has {len(z)} values "
+                             f"for guideway.modes_per_span = {g.modes_per_span}: give one or "
+                             "one per mode")
+    if g.damping_model != "rayleigh":
+        return
+    if fa == fb:
+        raise ParameterError(f"guideway.rayleigh_frequencies_hz = {[fa, fb]!r}: the two "
+                             "frequencies must differ")
+    a, b = g.rayleigh_coefficients()
+    for n in range(1, g.modes_per_span + 1):
+        w = (n * math.pi / g.span_length_m) ** 2 * math.sqrt(g.flexural_rigidity_Nm2
+                                                             / g.mass_per_length_kg_m)
+        zeta = a / (2 * w) + b * w / 2
+        if not 0.0 <= zeta < 1.0:
+            raise ParameterError(
+                f"guideway.rayleigh_damping_ratios = {list(g.rayleigh_damping_ratios)!r} at "
+                f"guideway.rayleigh_frequencies_hz = {[fa, fb]!r} give mode {n} "
+                f"({w / (2 * math.pi):.4g} Hz) the damping ratio {zeta:.4g}: allowed >= 0 and "
+                "< 1 for every mode")

@@ -75,7 +75,7 @@ class NewmarkIntegrator:
         q0, v0, a0 = X[:n2], X[n2:2 * n2], X[2 * n2:3 * n2]
         y0, yd0 = X[3 * n2:3 * n2 + n1], X[3 * n2 + n1:]
         dt = RunInputs.of(p).dt_s
-        a1, yd1 = w[:n2], w[n2:]
+        a1, yd1 = w[:n2, 0], w[n2:, 0]      # 2-D slices: a 1x1 w must not give a 1x0 yd1
         q1 = q0 + dt * v0 + dt ** 2 * ((0.5 - beta) * a0 + beta * a1)
         v1 = v0 + dt * ((1 - gam) * a0 + gam * a1)
         y1 = y0 + dt * ((1 - gam) * yd0 + gam * yd1)

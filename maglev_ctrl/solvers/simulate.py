@@ -10,25 +10,38 @@ span it has not reached is at rest. ``integrator="idas"`` runs the reference ins
 Besides the extremes, :class:`RunSummary` reports the departure girder's maximum including
 its free vibration after the run (closed form, evaluated until no later value can exceed
 it), each mode's share of it, the ride comfort of the car body (ISO 2631-1, Sperling) and
-the actuator peaks (docs/model.md, "What a run reports").
+the actuator peaks (docs/model.md, "What a run reports"); a figure the run did not reach
+(it stopped early) is NaN / None with the reason in ``not_reached``.
+
+A run steps in chunks of at most :data:`CHUNK_STEPS`: after each, the chunk is checked for
+non-finite values, contact and non-convergence (:func:`~maglev_ctrl.solvers.failure.
+first_failure`), a progress bar moves, and a Ctrl-C (SIGINT, or SIGTERM under the CLI)
+stops the run there: :func:`simulate` then raises
+:class:`~maglev_ctrl.errors.RunInterrupted` carrying the partial :class:`RunResult`. A step
+above :func:`~maglev_ctrl.solvers.resolution.step_advice` is reported in ``warnings``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import sys
 import time as _time
 from dataclasses import dataclass
 
 import numpy as np
 import xarray as xr
 
-from ..errors import MaglevError
+from ..errors import MaglevError, RunInterrupted
+from ..files import json_clean
 from ..physics.comfort import ride_comfort
 from ..physics.model import Model, VEHICLE_DOFS
-from .failure import first_failure
+from .budget import check_run
+from .failure import InterruptWatch, first_failure, interrupted_error, stopped_label
 from .newmark import newmark_for
 from .reference import run_idas
+from .resolution import step_advice
 from .route import Route, free_vibration
 
 __all__ = ["simulate", "RunResult", "RunSummary"]
@@ -38,14 +51,21 @@ __all__ = ["simulate", "RunResult", "RunSummary"]
 TAIL_PERIODS_MAX = 20
 #: a magnet is saturated when |V| >= magnet.voltage_limit_V * (1 - SATURATION_RTOL)
 SATURATION_RTOL = 1e-9
+#: steps per call of the compiled Newmark step (checks, progress and a Ctrl-C act between
+#: calls; 1024 steps take about 20-40 ms, and the step time does not depend on it)
+CHUNK_STEPS = 1024
+#: ``progress=None`` shows a bar (on a terminal) only once a run has stepped this long, s
+PROGRESS_DELAY_S = 2.0
 
 
 @dataclass
 class RunSummary:
     """The numbers of one run (``summary.json``); docs/model.md, "What a run reports".
 
-    Peaks and extremes are over what was computed (a run that stopped early included); the
-    ride-comfort figures are None for a run that stopped early (see ``status``, ``message``).
+    Peaks and extremes are over what was computed (a run that stopped early included). The
+    figures of the whole crossing (the departure girder's maximum, the ride comfort) are NaN
+    or None for a run that stopped early, each with its reason in ``not_reached``; see also
+    ``completed``, ``stopped``, ``status``, ``message``.
     """
 
     speed_kmh: float                    #: vehicle speed, km/h
@@ -84,19 +104,29 @@ class RunSummary:
     power_peak_W: float = math.nan          #: max |V_k i_k| over magnets and time, W
     #: fraction of the steps with any |V_k| >= magnet.voltage_limit_V (1 - 1e-9), -
     saturated_fraction: float = math.nan
+    completed: bool = True              #: the vehicle ran the whole route
+    #: why the run stopped early: "contact", "non-convergence", "non-finite", "interrupted"
+    stopped: str | None = None
+    #: e.g. the step is coarser than the figures need (:func:`~maglev_ctrl.solvers.
+    #: resolution.step_advice`); the CLI prints each as ``maglev-ctrl: warning: ...``
+    warnings: list = dataclasses.field(default_factory=list)
+    #: name -> reason for each figure that is NaN / None because the run did not reach it
+    not_reached: dict = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        """The fields as JSON values: NaN and inf become None (null)."""
+        return json_clean(dataclasses.asdict(self))
 
 
 @dataclass
 class RunResult:
     """A run's named time series (``dataset``), its ``summary`` and, if it stopped early, the
-    ``error`` (ContactError / ConvergenceError); the dataset then holds what was computed."""
+    ``error`` (ContactError, ConvergenceError, NumericalError, RunInterrupted); the dataset
+    then holds what was computed, up to the last good step."""
 
     dataset: xr.Dataset
     summary: RunSummary
-    error: MaglevError | None = None
+    error: MaglevError | RunInterrupted | None = None
 
     def raise_if_failed(self) -> "RunResult":
         if self.error is not None:
@@ -107,7 +137,7 @@ class RunResult:
 
 def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None = None,
              dt: float | None = None, integrator: str = "newmark", gains: dict | None = None,
-             reference_tol: float = 1e-9) -> RunResult:
+             reference_tol: float = 1e-9, progress: bool | None = False) -> RunResult:
     """One closed-loop run over the guideway at constant speed, from the trimmed equilibrium.
 
     Parameters
@@ -119,75 +149,173 @@ def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None 
     integrator : ``"newmark"`` (the collocation) or ``"idas"`` (SUNDIALS IDAS reference)
     gains : override of ``kp, ki, gap_gain, gap_rate_gain``
     reference_tol : relative tolerance of the IDAS reference (absolute: 1e-3 of it)
+    progress : a tqdm bar of the steps on stderr: False none, True always, None (the CLI)
+        on a terminal once the run has stepped :data:`PROGRESS_DELAY_S` (a few seconds)
+
+    Returns the :class:`RunResult`; a run that stopped early (contact, non-convergence, a
+    non-finite value) carries its error. A SIGINT (or the CLI's SIGTERM) while it steps
+    raises :class:`~maglev_ctrl.errors.RunInterrupted` (a KeyboardInterrupt) whose
+    ``result`` is the run up to there (``completed`` False, ``stopped`` "interrupted").
     """
     P = model.params
     speed_kmh = P.simulation.speed_kmh if speed_kmh is None else speed_kmh
+    check_run(model, speed_kmh, dt=dt, integrator=integrator)  # ranges, memory: before any work
+    if integrator not in ("newmark", "idas"):
+        raise MaglevError(f"integrator = {integrator!r}: choose 'newmark' or 'idas'",
+                          argument="integrator")
     p = model.run_inputs(speed_kmh, aero, dt, gains)
     route = Route(model, p.speed_m_s, p.dt_s)
     t_wall = _time.perf_counter()
+    warning = step_advice(model, p.speed_kmh, integrator=integrator).warning(p.dt_s)
     eq = model.equilibrium(p)
-    if integrator == "newmark":
-        traj = _run_newmark(model, route, p, eq)
-    elif integrator == "idas":
-        traj = run_idas(model, route, p, eq, reference_tol)
-    else:
-        raise MaglevError(f"integrator = {integrator!r}: choose 'newmark' or 'idas'",
-                          argument="integrator")
+    with _progress_bar(progress, route.n_steps, integrator) as advance:
+        if integrator == "newmark":
+            traj = _run_newmark(model, route, p, eq, progress=advance)
+        else:
+            traj = run_idas(model, route, p, eq, reference_tol, progress=advance)
     ds, summary, error = _assemble(model, route, p, traj, integrator)
+    summary.warnings = [warning] if warning else []
     summary.wall_time_s = _time.perf_counter() - t_wall
     ds.attrs["wall_time_s"] = summary.wall_time_s
-    return RunResult(ds, summary, error)
+    result = RunResult(ds, summary, error)
+    if isinstance(error, RunInterrupted):
+        error.result = result
+        raise error
+    return result
 
 
-def _run_newmark(model: Model, route: Route, p, eq) -> dict:
+@contextlib.contextmanager
+def _progress_bar(progress: bool | None, total: int, integrator: str):
+    """``advance(steps)`` of a tqdm bar on stderr (see :func:`simulate`), or a no-op."""
+    show = progress is True or (progress is None and total > CHUNK_STEPS
+                                and sys.stderr.isatty())
+    if not show:
+        yield lambda steps: None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=integrator, unit="step", file=sys.stderr, leave=False,
+               delay=0.0 if progress is True else PROGRESS_DELAY_S, mininterval=0.5,
+               dynamic_ncols=True)
+    try:
+        yield bar.update
+    finally:
+        # an interrupt raised while tqdm draws its first line leaves it believing it never
+        # drew (so close() would not clear the line): clear whatever it may have drawn
+        bar.delay = 0.0
+        bar.close()
+
+
+def _run_newmark(model: Model, route: Route, p, eq, *, progress=None) -> dict:
+    """The Newmark run's trajectory dict (what :func:`_assemble` takes), from the trimmed
+    equilibrium ``eq``; ``progress(steps)`` after each chunk."""
     nw = newmark_for(model)
-    lay = model.layout
-    n2, n1, K, ng, nm = nw.n2, nw.n1, lay.n_magnets, lay.n_girder, lay.n_modes
-    n_steps = route.n_steps
-    t = np.arange(1, n_steps + 1) * route.dt
-    rear = route.rear_span(t)
-    # X0 = [q, v, a, y, y'] at rest in the trimmed equilibrium
-    X = np.zeros(nw.nX)
+    _ = nw.step_fast                    # compiled and tabulated before the stepping starts (a
+    with np.errstate(all="ignore"):     # Ctrl-C during the build: an ordinary KeyboardInterrupt;
+        _ = model.rail_irregularity_fast    # an overflowing profile is named by the checks)
+    n2, n1 = nw.n2, nw.n1
+    X = np.zeros(nw.nX)             # X0 = [q, v, a, y, y'] at rest in the trimmed equilibrium
     X[:4] = eq.qv
     X[3 * n2:3 * n2 + n1] = eq.y
-    s0 = int(route.rear_span(np.array([0.0]))[0])
-    released = []           # (span index, time, q, v) of spans the vehicle has left
-    segments = []           # (first step, first window span, X history, diag, out)
-    window0 = s0
-    n = 0
-    failure = None
-    while n < n_steps:
-        s = int(rear[n])
-        if s != window0:  # the rear magnet moved onto the next span: shift the window
-            for shift in range(s - window0):
-                j = window0 + shift
-                qg, vg = X[4:4 + nm].copy(), X[n2 + 4:n2 + 4 + nm].copy()
-                released.append((j, n * route.dt, qg, vg))
-                for base in (0, n2, 2 * n2):
-                    blk = X[base + 4:base + 4 + ng].copy()
-                    X[base + 4:base + 4 + ng] = np.concatenate([blk[nm:], np.zeros(nm)])
-            window0 = s
-        m_end = n + int(np.argmax(rear[n:] != s)) if np.any(rear[n:] != s) else n_steps
-        tt = t[n:m_end]
-        fr = route.forcing(tt, np.full(len(tt), s), lay.n_window)
-        f = np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(len(tt), -1),
-                            fr["dPhi"].transpose(0, 2, 1).reshape(len(tt), -1),
-                            fr["r"], fr["rdot"]], axis=1).T
-        Xs, diag, out = nw.run_steps(X, f, p.vector())
-        idx, err = first_failure(model, out[K:2 * K], diag, tt)
-        if err is not None:
-            Xs, diag, out = Xs[:, :idx], diag[:, :idx], out[:, :idx]
-            failure = err
-        segments.append((n, s, Xs, diag, out))
-        if failure is not None or Xs.shape[1] == 0:
-            n += Xs.shape[1]
-            break
-        X = Xs[:, -1].copy()
-        n = m_end
-    n_done = n
-    # ---- assemble global histories (index 0: t = 0) ------------------------------------------
+    segments, released, failure = _step_newmark(model, nw, route, p, X,
+                                                progress or (lambda steps: None))
+    return _newmark_histories(model, nw, route, eq, segments, released, failure)
+
+
+def _step_newmark(model: Model, nw, route: Route, p, X: np.ndarray, progress):
+    """Step the window of spans under the vehicle in chunks until the end, a failure or an
+    interrupt: ``(segments, released, error)``. ``segments``: (first step, first window
+    span, X history, diag, out) per chunk; ``released``: (span, time, q, v) of each span the
+    rear magnet has left."""
+    lay = model.layout
+    K = lay.n_magnets
+    n_steps, dt = route.n_steps, route.dt
+    t = np.arange(1, n_steps + 1) * dt
+    rear = route.rear_span(t)
+    names = _newmark_channels(model, nw)
+    pv = p.vector()
+    window0 = int(route.rear_span(np.array([0.0]))[0])
+    segments, released, failure, n = [], [], None, 0
+    with InterruptWatch(defer=True) as watch, np.errstate(all="ignore"):
+        try:
+            while n < n_steps and failure is None and watch.signum is None:
+                s = int(rear[n])
+                if s != window0:    # the rear magnet moved onto the next span: shift the window
+                    X = _shift_window(X, nw, lay, window0, s, n * dt, released)
+                    window0 = s
+                ahead = rear[n:n + CHUNK_STEPS]
+                other = np.flatnonzero(ahead != s)
+                tt = t[n:n + (int(other[0]) if other.size else len(ahead))]
+                f = _forcing_vector(route, tt, s, lay.n_window)
+                Xs, diag, out = nw.run_steps(X, f, pv)
+                idx, failure = first_failure(
+                    model, out[K:2 * K], diag, tt, step0=n, t_before=n * dt,
+                    channels=((names[0], f), (names[1], Xs), (names[2], out)))
+                if failure is not None:
+                    Xs, diag, out = Xs[:, :idx], diag[:, :idx], out[:, :idx]
+                segments.append((n, s, Xs, diag, out))
+                progress(Xs.shape[1])
+                if Xs.shape[1]:
+                    X = Xs[:, -1].copy()
+                n += Xs.shape[1]
+        except BaseException as exc:
+            if not watch.interrupted(exc):
+                raise
+    if failure is None and watch.signum is not None:
+        done = sum(seg[2].shape[1] for seg in segments)
+        failure = interrupted_error(watch.signum, done, n_steps, dt)
+    return segments, released, failure
+
+
+def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
+                  released: list) -> np.ndarray:
+    """The state with the window moved from span ``window0`` to ``s``: each span left
+    behind goes to ``released`` (span, time, q, v), new spans enter at rest."""
+    X = X.copy()
+    n2, nm, ng = nw.n2, lay.n_modes, lay.n_girder
+    for j in range(window0, s):
+        released.append((j, t_rel, X[4:4 + nm].copy(), X[n2 + 4:n2 + 4 + nm].copy()))
+        for base in (0, n2, 2 * n2):
+            blk = X[base + 4:base + 4 + ng].copy()
+            X[base + 4:base + 4 + ng] = np.concatenate([blk[nm:], np.zeros(nm)])
+    return X
+
+
+def _forcing_vector(route: Route, tt: np.ndarray, s: int, n_window: int) -> np.ndarray:
+    """The step's forcing ``f = [vec Phi, vec dPhi, r, rdot]`` (columns: the steps ``tt``)
+    for the window starting at span ``s`` (:func:`~maglev_ctrl.solvers.newmark.model_rhs`)."""
+    fr = route.forcing(tt, np.full(len(tt), s), n_window)
+    T = len(tt)
+    return np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(T, -1),
+                           fr["dPhi"].transpose(0, 2, 1).reshape(T, -1),
+                           fr["r"], fr["rdot"]], axis=1).T
+
+
+def _newmark_channels(model: Model, nw) -> tuple[list, list, list]:
+    """Names of the rows of the forcing ``f``, the state ``X = [q, v, a, y, y']`` and the
+    outputs ``[G, h, V, i]`` (what a NumericalError names)."""
+    lay = model.layout
+    K, ng = lay.n_magnets, lay.n_girder
+    mag = range(1, K + 1)
+    forcing = ([f"Phi_{k}_w{j}" for j in range(1, ng + 1) for k in mag]
+               + [f"dPhi_{k}_w{j}" for j in range(1, ng + 1) for k in mag]
+               + [f"r_{k} (rail irregularity)" for k in mag]
+               + [f"rdot_{k} (rail irregularity rate)" for k in mag])
+    q, y = lay.second_order_names(), lay.first_order_names()
+    state = q + [f"{a}'" for a in q] + [f"{a}''" for a in q] + y + [f"{a}'" for a in y]
+    out = ([f"G_{k} (magnet force)" for k in mag] + [f"h_{k} (gap)" for k in mag]
+           + [f"V_{k} (coil voltage)" for k in mag] + [f"i_{k} (coil current)" for k in mag])
+    return forcing, state, out
+
+
+def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
+                       failure) -> dict:
+    """The run's global histories (index 0: t = 0) from the stepped chunks, every span's
+    modal q, v, a (the window's from the chunks, released spans in closed form)."""
+    lay = model.layout
+    n2, n1, K, nm = nw.n2, nw.n1, lay.n_magnets, lay.n_modes
     N = model.params.guideway.n_spans
-    T = n_done + 1
+    T = sum(seg[2].shape[1] for seg in segments) + 1
     time = np.arange(T) * route.dt
     Xall = np.zeros((nw.nX, T))
     Xall[:4, 0] = eq.qv
@@ -204,15 +332,16 @@ def _run_newmark(model: Model, route: Route, p, eq) -> dict:
             if 0 <= j < N:
                 for c, base in enumerate((0, n2, 2 * n2)):
                     qg_all[c, j, :, sl] = Xs[base + 4 + iw * nm:base + 4 + (iw + 1) * nm]
-    mgd = model.params.guideway
-    for (j, t_rel, qg, vg) in released:
-        if not (0 <= j < N) or mgd.model != "modal":
-            continue
-        k_rel = int(round(t_rel / route.dt))
-        tau = (time[k_rel:] - t_rel)[:, None]
-        qf, vf, af = free_vibration(qg, vg, tau, model.modal_mass, model.modal_damping,
-                                    model.modal_stiffness)
-        qg_all[0, j, :, k_rel:], qg_all[1, j, :, k_rel:], qg_all[2, j, :, k_rel:] = qf.T, vf.T, af.T
+    if model.params.guideway.model == "modal":
+        for (j, t_rel, qg, vg) in released:
+            if not 0 <= j < N:
+                continue
+            k_rel = int(round(t_rel / route.dt))
+            tau = (time[k_rel:] - t_rel)[:, None]
+            qf, vf, af = free_vibration(qg, vg, tau, model.modal_mass, model.modal_damping,
+                                        model.modal_stiffness)
+            qg_all[0, j, :, k_rel:], qg_all[1, j, :, k_rel:], qg_all[2, j, :, k_rel:] = \
+                qf.T, vf.T, af.T
     return dict(time=time, qv=Xall[:4], vv=Xall[n2:n2 + 4], av=Xall[2 * n2:2 * n2 + 4],
                 y=Xall[3 * n2:3 * n2 + n1], girder=qg_all, out=out_all, diag=diag_all,
                 error=failure)
@@ -234,13 +363,47 @@ def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
         unbalanced_max=float(np.max(traj["diag"][1])) if integrator == "newmark" else None,
         status="ok" if error is None else type(error).__name__,
         message="" if error is None else str(error),
+        completed=error is None, stopped=stopped_label(error),
     )
-    completed = error is None
-    fields = {**_departure(model, traj, ds, float(p.dt_s), completed),
-              **_comfort(ds, float(p.dt_s), completed),
+    fields = {**_departure(model, traj, ds, float(p.dt_s), error is None),
+              **_comfort(ds, float(p.dt_s), error is None),
               **_actuator(ds["voltage"].values, ds["current"].values,
                           model.params.magnet.voltage_limit_V)}
-    return ds, dataclasses.replace(summary, **fields), error
+    summary = dataclasses.replace(summary, **fields)
+    if error is not None:
+        summary.not_reached = _not_reached(model, route, summary, traj["time"][-1])
+    return ds, summary, error
+
+
+#: the figures of the whole crossing: NaN / None for a run that stopped early
+CROSSING_FIGURES = ("a_mid_max_departure", "t_a_mid_max", "a_mid_max_departure_modes",
+                    "a_mid_dominant_mode", "iso2631_awz_rms_m_s2", "iso2631_awz_rms_front_m_s2",
+                    "iso2631_awz_rms_rear_m_s2", "sperling_wz", "sperling_wz_front",
+                    "sperling_wz_rear")
+
+
+def _not_reached(model: Model, route: Route, s: RunSummary, t_end: float) -> dict:
+    """For a run that stopped at ``t_end`` (s): blank the figures of the whole crossing in
+    ``s`` (NaN, None) and return name -> why for each."""
+    g = model.params.guideway
+    x_front = float(route.magnet_positions(np.array([t_end])).max())
+    start = (g.n_spans - 1) * g.span_length_m
+    if x_front < start:
+        girder = (f"the vehicle never reached span {g.n_spans} (the run stopped at t = "
+                  f"{t_end:.4f} s with the front magnet at x = {x_front:.2f} m; the span "
+                  f"starts at {start:g} m)")
+    else:
+        girder = (f"the run stopped at t = {t_end:.4f} s before the vehicle had left span "
+                  f"{g.n_spans} (its maximum so far {s.a_mid_max_departure:.4g} m/s^2)")
+    comfort = (f"the run stopped at t = {t_end:.4f} s: the weighted rms and Wz of a shorter "
+               "record compare with nothing")
+    s.a_mid_max_departure = s.t_a_mid_max = math.nan
+    s.a_mid_max_departure_modes = [math.nan] * len(s.a_mid_max_departure_modes)
+    s.a_mid_dominant_mode = None
+    for name in CROSSING_FIGURES[4:]:
+        setattr(s, name, None)
+    return {name: girder if name.startswith(("a_mid", "t_a_mid")) else comfort
+            for name in CROSSING_FIGURES}
 
 
 def _dataset(model: Model, p, traj: dict, integrator: str) -> xr.Dataset:

@@ -1,0 +1,118 @@
+"""The step a run's figures need (:func:`step_advice`), and that a coarser one is said.
+
+The rule (module docstring of ``solvers/resolution.py``; docs/model.md, "Time step"):
+Newmark's relative period error ``(w dt)^2 / 12`` of the highest girder mode at most 0.2 % (the
+girder a_max error measured up to 26 times it near resonance), of the car body's fastest
+forcing at most 20 %. Checked here: the formula from the parameters, its calibration
+against measured step errors (the rule accepts only steps within 5 % and flags the ones
+beyond), and the warning in the summary and on stderr.
+"""
+
+import json
+import math
+
+import pytest
+from conftest import SHORT, cli_main, write
+
+from maglev_ctrl.physics.model import Model
+from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.solvers.resolution import (
+    ACCURACY,
+    BODY_PERIOD_ERROR,
+    GIRDER_PERIOD_ERROR,
+    step_advice,
+)
+from maglev_ctrl.solvers.simulate import simulate
+
+
+def _omega(params, n: int) -> float:
+    """Mode n of a simply supported span, rad/s: (n pi / L)^2 sqrt(EI / m)."""
+    g = params.guideway
+    return (n * math.pi / g.span_length_m) ** 2 * math.sqrt(
+        g.flexural_rigidity_Nm2 / g.mass_per_length_kg_m)
+
+
+@pytest.mark.parametrize("modes", [3, 5])
+def test_the_girder_rule_from_the_highest_mode(modes):
+    """dt_max = sqrt(12 x 0.2 %) / w_n of the highest mode: 0.42 ms for the preset's three
+    modes (58.3 Hz), which flags the paper's 1 ms and 0.5 ms; (3/5)^2 of it with five."""
+    params = paper().replace(**{"guideway.modes_per_span": modes})
+    advice = step_advice(Model(params), 300.0)
+    w = _omega(params, modes)
+    assert advice.dt_max_s == pytest.approx(math.sqrt(12 * GIRDER_PERIOD_ERROR) / w, rel=1e-12)
+    assert f"mode {modes}" in advice.reason and f"{w / 2 / math.pi:.3g} Hz" in advice.reason
+    if modes == 3:
+        assert 0.42e-3 < advice.dt_max_s < 0.43e-3
+        assert advice.warning(1e-3) and advice.warning(5e-4) and advice.warning(2.5e-4) is None
+
+
+def test_the_car_body_rule_on_a_rigid_guideway():
+    """No girder modes: the car body's fastest forcing (the shortest rail wavelength at
+    50 km/h, 13.9 Hz) sets it; nothing to resolve at standstill or on a smooth rigid rail."""
+    params = paper().replace(**{"guideway.model": "rigid"})
+    model = Model(params)
+    f = 50 / 3.6 / params.irregularity.wavelength_min_m
+    advice = step_advice(model, 50.0)
+    assert advice.dt_max_s == pytest.approx(math.sqrt(12 * BODY_PERIOD_ERROR) / (2 * math.pi * f))
+    assert "car body" in advice.reason and "wavelength" in advice.reason
+    assert math.isinf(step_advice(model, 0.0).dt_max_s)
+    smooth = Model(params.replace(**{"irregularity.enabled": False}))
+    assert math.isinf(step_advice(smooth, 300.0).dt_max_s)
+    assert step_advice(model, 0.0).warning(1.0) is None
+
+
+def test_idas_only_samples_the_peaks():
+    """IDAS: the output interval only samples; (w dt)^2 / 8 <= 5 % for the highest mode."""
+    model = Model(paper())
+    advice = step_advice(model, 700.0, integrator="idas")
+    assert advice.dt_max_s == pytest.approx(math.sqrt(8 * ACCURACY) / _omega(paper(), 3))
+    assert advice.warning(1e-3) is None and advice.warning(2e-3)
+
+
+def _errors(params, speed, dts, fine=6.25e-5):
+    model = Model(params)
+    ref = simulate(model, speed, dt=fine).raise_if_failed().summary
+    out = {}
+    for dt in dts:
+        s = simulate(model, speed, dt=dt).raise_if_failed().summary
+        out[dt] = (abs(s.a_mid_max_departure / ref.a_mid_max_departure - 1),
+                   abs(s.a_v_max / ref.a_v_max - 1))
+    return model, out
+
+
+def test_the_rule_is_calibrated_on_two_spans_at_700_kmh():
+    """Measured against dt = 0.0625 ms: 1 ms misses the girder a_max by more than 5 % and
+    is flagged; at dt_max both figures are within 5 %."""
+    params = paper().replace(**{"guideway.n_spans": 2})
+    dt_max = step_advice(Model(params), 700.0).dt_max_s
+    _, err = _errors(params, 700.0, [1e-3, dt_max])
+    assert err[1e-3][0] > ACCURACY
+    assert max(err[dt_max]) <= ACCURACY
+
+
+def test_the_rule_matches_the_measured_step_errors_of_the_paper_preset():
+    """The paper preset at 300 km/h (near the resonance 2 v/d = f3), dt 1 / 0.5 / 0.25 /
+    0.125 ms against 0.0625 ms: every step with a girder a_max error above 5 % is flagged
+    (1 ms: ~30 %, 0.5 ms: ~6 %), every accepted one is within it; a_v,max is within 1 %."""
+    dts = [1e-3, 5e-4, 2.5e-4, 1.25e-4]
+    model, err = _errors(paper(), 300.0, dts)
+    advice = step_advice(model, 300.0)
+    assert err[1e-3][0] > 0.2 and err[5e-4][0] > ACCURACY
+    for dt in dts:
+        assert (advice.warning(dt) is not None) == (err[dt][0] > ACCURACY), (dt, err[dt])
+        assert err[dt][1] < 0.01
+
+
+def test_a_coarse_step_is_said_in_the_summary_and_on_stderr(tmp_path, capsys):
+    """--dt 0.05 (the girder's mode 3 is not resolved at all): exit 0, but one warning line
+    on stderr naming the step and what it cannot resolve, and ``warnings`` in summary.json;
+    a fine step has none."""
+    pfile = write(tmp_path / "p.toml", SHORT)
+    assert cli_main(["simulate", "--params", pfile, "--dt", 0.05, "--out", tmp_path / "o"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("maglev-ctrl: warning: dt = 0.05 s is above")
+    assert "girder midspan a_max" in err[0]
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["warnings"] == [err[0].removeprefix("maglev-ctrl: warning: ")]
+    fine = simulate(Model(paper().replace(**{"guideway.n_spans": 2})), 300.0, dt=4e-4)
+    assert fine.summary.warnings == []
