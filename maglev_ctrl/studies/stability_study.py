@@ -104,7 +104,11 @@ def run_study(params: prm.Parameters, speeds_kmh, gains: dict | None = None, *, 
                                 at=at, progress=progress)
     girder = []
     if girder_positions and len(girder_speeds_kmh):
-        girder = with_more_modes(Model(params), g, speeds_kmh=girder_speeds_kmh,
-                                 positions=girder_positions, aero=aero)
+        bar = progress_bar(total=2 * len(girder_speeds_kmh), desc="over the girder",
+                           unit="speed", progress=progress)
+        with bar:
+            girder = with_more_modes(Model(params), g, speeds_kmh=girder_speeds_kmh,
+                                     positions=girder_positions, aero=aero,
+                                     progress=lambda msg: bar.update())
     return StabilityStudy(params, g, aero, at, ds, crit, mp, (float(sp.min()), float(sp.max())),
                           girder)

@@ -33,7 +33,16 @@ Executors
   ``docs/sweeps.md`` for the measured difference in time).
 * ``scheduler="tcp://HOST:PORT"`` (or a ``distributed.Client``): the same runs go to a Dask
   distributed cluster; the client collects the results and writes every file, so the workers
-  need the package but not the output folder.
+  need the package but not the output folder. The address is checked before any file is
+  written: its form, then the TCP connection and the Dask handshake within 10 s overall
+  (:func:`check_scheduler`; a silent server, a refused port or a server that is not Dask is
+  one ParameterError line).
+
+Stopping: a KeyboardInterrupt (Ctrl-C; SIGTERM too under the ``maglev-ctrl`` command) stops
+the sweep where it is: the finished runs stay saved, the local pool's workers are
+terminated, a Dask client cancels its runs. The pool's workers also die with the calling
+process when that one is killed outright (SIGKILL): see
+:func:`~maglev_ctrl.studies.sweep_exec.worker_init`.
 
 Runs are submitted longest first (lowest speed first: a crossing takes time ~ 1/speed), which
 balances the load at the end of a sweep.
@@ -61,11 +70,13 @@ from pathlib import Path
 
 from ..errors import MaglevError, ParameterError
 from ..files import check_output_folder, write_json, write_netcdf
+from ..solvers.budget import check_sweep
 from . import sweep_exec, sweep_store
 from .sweep_exec import SweepError
 from .sweep_store import RESPONSES, STATUS_CODES
 
-__all__ = ["run_sweep", "params_hash", "STATUS_CODES", "RESPONSES", "SweepError"]
+__all__ = ["run_sweep", "params_hash", "check_scheduler", "STATUS_CODES", "RESPONSES",
+           "SweepError"]
 
 _GAIN_KEYS = ("kp", "ki", "gap_gain", "gap_rate_gain", "kd")
 
@@ -75,14 +86,15 @@ _GAIN_KEYS = ("kp", "ki", "gap_gain", "gap_rate_gain", "kd")
 def params_hash(params, gains: dict | None = None) -> str:
     """Hash of what decides a sweep's results: the parameters without the fields each run
     sets itself (``irregularity.seed``, ``simulation.speed_kmh``, ``aero.enabled``), the
-    gains override, and the bytes of a custom ``aero.table`` file.
+    gains override, and the bytes of a custom ``aero.table`` file (not its path: a folder
+    resumes however it is spelt; values only, not the comments).
 
     Returns 16 hexadecimal digits (of a SHA-256)."""
     from ..physics.parameters import dumps
 
     neutral = params.replace(**{"irregularity.seed": 0, "simulation.speed_kmh": 300.0,
-                                "aero.enabled": True})
-    h = hashlib.sha256(dumps(neutral).encode())
+                                "aero.enabled": True, "aero.table": ""})
+    h = hashlib.sha256(dumps(neutral, comments=False).encode())
     h.update(json.dumps(sorted((gains or {}).items())).encode())
     if params.aero.table:
         try:
@@ -192,6 +204,17 @@ def _check_workers(workers, scheduler) -> int | None:
     return workers
 
 
+def check_scheduler(scheduler, workers=None, *, timeout: float | None = None) -> None:
+    """What a study checks before any work when it will sweep on ``scheduler``: that
+    ``workers`` is None with a scheduler, the address's form, and the Dask handshake within
+    ``timeout`` s overall (default ``sweep_exec.SCHEDULER_TIMEOUT_S``, 10 s): see
+    :func:`~maglev_ctrl.studies.sweep_exec.check_scheduler`. ``scheduler`` None: only
+    ``workers`` is checked. ParameterError (``argument`` "workers" or "scheduler")."""
+    _check_workers(workers, scheduler)
+    if scheduler is not None:
+        sweep_exec.check_scheduler(scheduler, timeout)
+
+
 def _check_out(out) -> Path:
     path = check_output_folder(str(out), "out")
     runs = path / "runs"
@@ -254,7 +277,9 @@ def run_sweep(params, speeds_kmh, *, aero=("on", "off"), seeds=None, out="out/sw
     out : output folder; runs already saved there (same parameters) are not computed again
     workers : local processes (default ``os.cpu_count()``; 1: in this process)
     scheduler : ``"tcp://HOST:PORT"`` of a Dask scheduler (or a ``distributed.Client``):
-        run on that cluster instead of locally (``workers`` must then be None)
+        run on that cluster instead of locally (``workers`` must then be None). Before any
+        file is written the scheduler must answer the Dask handshake within 10 s
+        (``sweep_exec.SCHEDULER_TIMEOUT_S``), else ParameterError about ``scheduler``
     progress : show a tqdm bar (runs done, failures, ETA) on stderr
     gains : override of ``kp, ki, gap_gain, gap_rate_gain, kd`` for every run (SI units of
         the ``[controller]`` section)
@@ -270,6 +295,7 @@ def run_sweep(params, speeds_kmh, *, aero=("on", "off"), seeds=None, out="out/sw
     """
     t_start = time.perf_counter()
     plan = _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start_method)
+    check_sweep(params, [t.speed_kmh for t in plan.tasks], workers=plan.workers)  # before work
     client, own_client, address = None, False, None
     if plan.kind == "dask" and plan.tasks:          # connect before anything is written
         client, own_client = sweep_exec.dask_client(scheduler)
@@ -294,6 +320,8 @@ def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start
     seed_list = _check_seeds(seeds, params)
     gains = _check_gains(gains)
     n_workers = _check_workers(workers, scheduler)
+    if scheduler is not None:
+        sweep_exec.scheduler_address(scheduler)     # its form; connected before any work
     if start_method is not None and start_method not in ("fork", "spawn", "forkserver"):
         raise ParameterError(f"start_method = {start_method!r}: choose fork, spawn or forkserver",
                              argument="start_method")

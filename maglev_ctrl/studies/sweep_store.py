@@ -138,7 +138,7 @@ def write_params(out: Path, params) -> None:
     """``out/params.toml``: the sweep's parameters, written (atomically) only if changed."""
     from ..physics.parameters import dumps
 
-    text = dumps(params)
+    text = dumps(params, base_dir=out)          # its aero.table resolves from the file
     pfile = out / "params.toml"
     if not pfile.is_file() or pfile.read_text() != text:
         write_text(pfile, text)
