@@ -43,7 +43,7 @@ def test_verdicts_follow_the_numbers():
 @pytest.mark.slow
 def test_quick_study_end_to_end(tmp_path):
     """study paper --quick: every claim gets a verdict, no failed run, all files written."""
-    res = paper_study(paper(), tmp_path, quick=True, progress=False)
+    res = paper_study(paper(), tmp_path, quick=True, progress=False, seeds=1)
     assert [v["claim"] for v in res.verdicts] == [1, 2, 3, 4]
     assert not res.failed
     for f in ("report.md", "sweep.nc", "zn_report.md", "fig5_irregularity.png", "fig6_av_max.png",

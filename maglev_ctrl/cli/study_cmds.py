@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from ..errors import ParameterError
-from .common import Parser, load_params, output_folder, plural
+from .common import (Parser, add_limit_flags, limited, load_params, output_folder, plural,
+                     warn_if_large, with_overrides)
 
 __all__ = ["register_study", "register_sweep", "register_margins"]
 
@@ -14,18 +16,25 @@ def cmd_study_paper(args) -> int:
     from .. import paper_study
 
     params = load_params(args)
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers = {args.workers} is out of range: allowed >= 1")
-    if args.dt is not None:
-        params = params.replace(**{"simulation.dt_s": args.dt})
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise ParameterError(f"--workers = {args.workers} is out of range: allowed 1 to 1024")
+    if not 1 <= args.seeds <= 1000:
+        raise ParameterError(f"--seeds = {args.seeds} is out of range: allowed 1-1000")
+    params = with_overrides(params, **{"simulation.dt_s": args.dt})
     out = output_folder(args.out)
+    from ..solvers.budget import check_study
+
+    warn_if_large(check_study(params, quick=args.quick, workers=args.workers))
     res = paper_study(params, out, quick=args.quick, workers=args.workers,
-                      scheduler=args.scheduler, progress=not args.no_progress)
-    print(f"paper study ({'quick' if args.quick else 'full grid'}) in {res.timings['total_s']:.1f} s:")
+                      scheduler=args.scheduler, progress=not args.no_progress, seeds=args.seeds)
+    print(f"paper study ({'quick' if args.quick else 'full grid'}, {plural(args.seeds, 'seed')}) "
+          f"in {res.timings['total_s']:.1f} s:")
     for v in res.verdicts:
-        print(f"  claim {v['claim']}: {'holds' if v['holds'] else 'does not hold'} -- {v['text']}")
-    if res.failed:
-        print(f"  {len(res.failed)} runs failed (listed in report.md)")
+        state = v.get("state") or ("holds" if v["holds"] else "does not hold")
+        print(f"  claim {v['claim']}: {state} -- {v['text']}")
+    failed = getattr(res, "failures", None) or res.failed
+    if failed:
+        print(f"  {len(failed)} runs failed (listed in report.md and verdicts.json)")
     print(f"  wrote {out / 'report.md'}, {out / 'sweep.nc'}, figures and {out / 'zn_report.md'}")
     return 0
 
@@ -39,10 +48,13 @@ def register_study(sub) -> None:
     sp.add_argument("--out", default="out/paper", help="output folder")
     sp.add_argument("--quick", action="store_true", help="coarse grid (100 km/h steps)")
     sp.add_argument("--dt", type=float, default=None, help="time step, s (default 1e-3)")
+    sp.add_argument("--seeds", type=int, default=8,
+                    help="irregularity seeds of the main sweep, 1-1000 (default 8)")
     sp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     sp.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
     sp.add_argument("--no-progress", action="store_true", help="no progress bars")
-    sp.set_defaults(func=cmd_study_paper)
+    add_limit_flags(sp)
+    sp.set_defaults(func=limited(cmd_study_paper))
 
 
 def register_sweep(subparsers) -> None:
@@ -64,7 +76,8 @@ def register_sweep(subparsers) -> None:
                     help="run on a Dask cluster: the scheduler's address, tcp://HOST:PORT")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
     sp.add_argument("--out", required=True, help="output folder (resumed if it holds runs)")
-    sp.set_defaults(func=cmd_sweep)
+    add_limit_flags(sp)
+    sp.set_defaults(func=limited(cmd_sweep))
 
 
 def cmd_sweep(args) -> int:
@@ -74,14 +87,19 @@ def cmd_sweep(args) -> int:
     from .grid import parse_speeds
 
     speeds = parse_speeds(args.speeds, "--speeds")
-    if args.seeds is not None and args.seeds < 1:
-        raise ParameterError(f"--seeds = {args.seeds}: must be >= 1")
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers = {args.workers}: must be >= 1")
+    if args.seeds is not None and not 1 <= args.seeds <= 1_000_000:
+        raise ParameterError(f"--seeds = {args.seeds} is out of range: allowed 1 to 1000000")
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise ParameterError(f"--workers = {args.workers} is out of range: allowed 1 to 1024")
     if args.scheduler is not None and not str(args.scheduler).strip():
         raise ParameterError("--scheduler: give the scheduler's address, tcp://HOST:PORT")
     params = load_params(args)
     aero = ("on", "off") if args.aero == "both" else (args.aero,)
+    output_folder(args.out)
+    from ..solvers.budget import check_sweep
+
+    warn_if_large(check_sweep(params, speeds, runs_per_speed=len(aero) * (args.seeds or 1),
+                              workers=None if args.scheduler else args.workers or os.cpu_count()))
     ds = run_sweep(params, speeds, aero=aero, seeds=args.seeds, out=args.out,
                    workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
     s = json.loads((Path(args.out) / "summary.json").read_text())
@@ -112,8 +130,7 @@ def cmd_margins(args) -> int:
 
     params = load_params(args)
     speeds = parse_speeds(args.speeds, "--speeds", allow_zero=True)
-    if args.aero_scale is not None:
-        params = params.replace(**{"aero.scale": args.aero_scale})
+    params = with_overrides(params, **{"aero.scale": args.aero_scale})
     gains = None
     if args.gains:
         gc = prm.load(args.gains).controller

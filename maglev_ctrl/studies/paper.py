@@ -12,19 +12,25 @@ a_v,max vs speed (eq 15), Fig. 7 the departure girder's midspan a_max vs speed. 
    above.
 
 :func:`paper_study` computes everything and writes ``report.md`` with a verdict for each
-claim from the computed numbers, plus a step-size check and the sensitivity of claim 3 to
-the (unknown) aerodynamic table.
+claim from the computed numbers (holds / does not hold / undetermined), plus a step-size
+check, the sensitivity of claim 3 to the (unknown) aerodynamic table and the claims
+re-checked with one more girder mode and with a real amplifier. A run that fails
+(contact, non-convergence, numerical error) is left out of every step after it and
+reported (which run, why, when) in ``report.md`` and ``verdicts.json``; a verdict that
+needs it, or whose margin is smaller than the step error of its figures, is undetermined.
 
-This module owns the computation: the study (:func:`paper_study`, :class:`StudyResult`),
-the verdicts (:func:`claim_verdicts`, :func:`band_ratios`), the step-size check
-(:func:`step_size_check`), the aerodynamic-table sensitivity, and the numbers the figures
-show. :mod:`~maglev_ctrl.studies.paper_report` renders them (``report.md``, Figs. 5-7 and
-the aero ratio); every file is written atomically through :mod:`maglev_ctrl.files`.
+This module owns the study (:func:`paper_study`, :class:`StudyResult`), the
+aerodynamic-table sensitivity, the re-checks and the numbers the figures show. The
+verdicts are :mod:`~maglev_ctrl.studies.paper_verdicts`'s, the step-size check, the failed
+runs and the step flag :mod:`~maglev_ctrl.studies.paper_checks`';
+:mod:`~maglev_ctrl.studies.paper_report` renders them (``report.md``, Figs. 5-7 and the
+aero ratio); every file is written atomically through :mod:`maglev_ctrl.files`.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,166 +42,35 @@ from ..errors import MaglevError
 from ..files import atomic_folder, write_json, write_netcdf, write_text
 from ..physics import irregularity as irr
 from ..physics import parameters as prm
+from . import paper_checks as chk
+from . import paper_ensemble as ens
+from .paper_checks import step_size_check
+from .paper_verdicts import (BANDS, CLAIMS, _aero_ratio, _sel, band_ratios, claim_verdicts,
+                             status_names)
 
-__all__ = ["paper_study", "StudyResult", "CLAIMS", "claim_verdicts", "band_ratios",
-           "status_names", "step_size_check", "flipped_table"]
+__all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "band_ratios",
+           "status_names", "step_size_check", "flipped_table", "DEFAULT_SEEDS",
+           "SENSITIVITY_SEEDS", "study_seeds"]
 
-CLAIMS = {
-    1: "The Z-N-tuned PI controller keeps the vehicle levitated at every speed (100-700 km/h).",
-    2: "The car-body a_v,max grows with speed.",
-    3: "Aerodynamic forces amplify a_v,max, especially above 600 km/h.",
-    4: "The departure girder's a_max with and without aero are almost identical below "
-       "600 km/h and differ above.",
-}
-
-#: the 100 km/h speed bands of the aero-on / aero-off ratios, km/h ([lo, hi))
-BANDS = [(100, 200), (200, 300), (300, 400), (400, 500), (500, 600), (600, 700.01)]
-
-
-# ---- the sweep's numbers ------------------------------------------------------------------------
-
-def _sel(ds: xr.Dataset, var: str, aero: str) -> xr.DataArray:
-    """``var`` of the aero-on or aero-off runs against speed (mean over the seeds)."""
-    da = ds[var].sel(aero=aero)
-    if "seed" in da.dims:
-        da = da.mean("seed")
-    return da
+#: irregularity seeds of the main sweep by default
+DEFAULT_SEEDS = 8
+#: seeds of the aerodynamic-table sensitivity sweeps (the first of the study's)
+SENSITIVITY_SEEDS = 3
+#: the most seeds a study runs
+MAX_SEEDS = 1000
 
 
-def _aero_ratio(ds: xr.Dataset, var: str) -> xr.DataArray:
-    """aero-on / aero-off ratio of ``var`` against speed (-)."""
-    return _sel(ds, var, "on") / _sel(ds, var, "off")
-
-
-def band_ratios(ds: xr.Dataset, var: str) -> list[dict]:
-    """Mean aero-on / aero-off ratio of ``var`` per 100 km/h band.
-
-    Returns one dict per band that has finite ratios: ``band`` ("100-200", km/h),
-    ``mean_ratio``, ``min_ratio``, ``max_ratio`` (-) and ``n`` (speeds in the band)."""
-    ratio = _aero_ratio(ds, var)
-    out = []
-    for lo, hi in BANDS:
-        r = ratio.where((ratio.speed_kmh >= lo) & (ratio.speed_kmh < hi), drop=True)
-        r = r[np.isfinite(r.values)]
-        if r.size:
-            out.append(dict(band=f"{lo}-{int(hi)}", mean_ratio=float(r.mean()),
-                            min_ratio=float(r.min()), max_ratio=float(r.max()), n=int(r.size)))
-    return out
-
-
-def _is_top_band(b: dict) -> bool:
-    """The 600-700 km/h band (where the paper's claims 3 and 4 look)."""
-    return b["band"].startswith("600")
-
-
-def _spearman(x, y) -> float:
-    ok = np.isfinite(x) & np.isfinite(y)
-    x, y = np.asarray(x)[ok], np.asarray(y)[ok]
-    if len(x) < 3:
-        return float("nan")
-    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
-    return float(np.corrcoef(rx, ry)[0, 1])
-
-
-def status_names(ds: xr.Dataset) -> np.ndarray:
-    """The sweep's run statuses as names ("ok", "ContactError", ...), same shape."""
-    st = ds["status"]
-    if st.dtype.kind in "iu":
-        names = np.array(str(st.attrs["flag_meanings"]).split())
-        codes = list(np.asarray(st.attrs["flag_values"]).ravel())
-        return np.vectorize(lambda c: names[codes.index(c)])(st.values)
-    return st.values.astype(str)
-
-
-def _failed_runs(ds: xr.Dataset) -> list[dict]:
-    """The runs that did not complete: speed (km/h), aero, status name."""
-    names = xr.DataArray(status_names(ds), dims=ds["status"].dims, coords=ds["status"].coords)
-    failed = []
-    for v in ds.speed_kmh.values:
-        for a in ds.aero.values:
-            for s in np.atleast_1d(names.sel(speed_kmh=v, aero=a).values):
-                if s != "ok":
-                    failed.append(dict(speed_kmh=float(v), aero=str(a), status=str(s)))
-    return failed
-
-
-# ---- the verdicts -----------------------------------------------------------------------------
-
-def _claim_1(ds: xr.Dataset, h0: float) -> dict:
-    n_fail = int(np.sum(status_names(ds) != "ok"))
-    gmin, gmax = float(np.nanmin(ds.gap_min.values)), float(np.nanmax(ds.gap_max.values))
-    ok1 = n_fail == 0 and gmin > 0.5 * h0 and gmax < 1.5 * h0
-    return dict(claim=1, text=CLAIMS[1], holds=bool(ok1),
-                criterion="every run completes and every gap stays in [0.5 h0, 1.5 h0]",
-                evidence=(
-        f"{ds.status.size - n_fail} of {ds.status.size} runs completed; gaps "
-        f"{gmin * 1e3:.2f}-{gmax * 1e3:.2f} mm against h0 = {h0 * 1e3:g} mm"
-        + (f"; {n_fail} runs failed" if n_fail else "")))
-
-
-def _claim_2(ds: xr.Dataset) -> dict:
-    ev2, holds2 = [], True
-    for aero in ("off", "on"):
-        a = _sel(ds, "a_v_max", aero)
-        rho = _spearman(a.speed_kmh.values, a.values)
-        lo = float(a.sel(speed_kmh=a.speed_kmh.min()))
-        hi = float(a.sel(speed_kmh=a.speed_kmh.max()))
-        holds2 &= rho > 0.9 and hi > lo
-        ev2.append(f"aero {aero}: {lo:.3g} m/s^2 at {float(a.speed_kmh.min()):g} km/h to {hi:.3g} "
-                   f"m/s^2 at {float(a.speed_kmh.max()):g} km/h (x{hi / lo:.2f}), Spearman rank "
-                   f"correlation with speed {rho:.3f}")
-    return dict(claim=2, text=CLAIMS[2], holds=bool(holds2),
-                criterion="Spearman rank correlation of a_v,max with speed > 0.9 and "
-                          "a_v,max(700) > a_v,max(100), aero on and off",
-                evidence="; ".join(ev2))
-
-
-def _claim_3(ds: xr.Dataset, sensitivity: list[dict] | None) -> dict:
-    br = band_ratios(ds, "a_v_max")
-    above = [b for b in br if _is_top_band(b)]
-    below = [b for b in br if not _is_top_band(b)]
-    amp_above = bool(above) and above[0]["mean_ratio"] > 1.0
-    more_above = bool(above and below) and above[0]["mean_ratio"] > max(b["mean_ratio"] for b in below)
-    holds3 = amp_above and more_above and all(b["mean_ratio"] >= 1.0 for b in br)
-    ev3 = "aero-on / aero-off a_v,max per band: " + ", ".join(
-        f"{b['band']} km/h {b['mean_ratio']:.3f}" for b in br)
-    if sensitivity:
-        ev3 += ". Sensitivity to the aerodynamic table (ratio at the top speed band): " + "; ".join(
-            f"{s['variant']}: {s['ratio_600_700']:.3f}" for s in sensitivity)
-    return dict(claim=3, text=CLAIMS[3], holds=bool(holds3), evidence=ev3,
-                criterion="aero-on / aero-off a_v,max >= 1 in every 100 km/h band, > 1 "
-                          "and largest in 600-700 km/h",
-                note="The paper's coefficient table (its Fig. 3) is not available; the "
-                     "verdict is for the shipped illustrative table and the variants shown.")
-
-
-def _claim_4(ds: xr.Dataset) -> dict:
-    bm = band_ratios(ds, "a_mid_max_departure")
-    dev_below = max((abs(b["mean_ratio"] - 1) for b in bm if not _is_top_band(b)), default=0)
-    dev_above = max((abs(b["mean_ratio"] - 1) for b in bm if _is_top_band(b)), default=0)
-    holds4 = dev_below < 0.05 and dev_above > 2 * dev_below
-    return dict(claim=4, text=CLAIMS[4], holds=bool(holds4),
-                criterion="band-mean aero-on / aero-off girder a_max within 5 % of 1 below "
-                          "600 km/h, and deviating at least twice as much above",
-                evidence=(
-        "aero-on / aero-off departure a_max per band: " + ", ".join(
-            f"{b['band']} km/h {b['mean_ratio']:.3f}" for b in bm)
-        + f"; largest deviation below 600 km/h {dev_below:.1%}, above {dev_above:.1%}"))
-
-
-def claim_verdicts(ds: xr.Dataset, h0: float, sensitivity: list[dict] | None = None) -> list[dict]:
-    """A verdict for each claim from the sweep dataset (see module docstring).
-
-    Parameters
-    ----------
-    ds : the sweep's Dataset (dims speed_kmh, aero and optionally seed)
-    h0 : nominal gap, m (claim 1's bounds are 0.5 h0 and 1.5 h0)
-    sensitivity : the aerodynamic-table variants (quoted in claim 3's evidence)
-
-    Returns one dict per claim: ``claim``, ``text``, ``holds``, ``criterion``, ``evidence``
-    (and ``note`` for claim 3).
-    """
-    return [_claim_1(ds, h0), _claim_2(ds), _claim_3(ds, sensitivity), _claim_4(ds)]
+def study_seeds(params: prm.Parameters, seeds) -> list[int]:
+    """The study's irregularity seeds: ``seeds`` (a count N) consecutive seeds from the
+    parameters' own ``irregularity.seed`` (1..N for the paper preset)."""
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= MAX_SEEDS:
+        raise MaglevError(f"seeds = {seeds!r} is out of range: allowed an integer from 1 to "
+                          f"{MAX_SEEDS}", argument="seeds")
+    s0 = int(params.irregularity.seed)
+    if s0 + seeds - 1 > 2**31 - 1:
+        raise MaglevError(f"seeds = {seeds} from irregularity.seed = {s0} passes the largest "
+                          f"seed {2**31 - 1}", argument="seeds")
+    return list(range(s0, s0 + seeds))
 
 
 # ---- the other computations -------------------------------------------------------------------
@@ -214,50 +89,36 @@ def flipped_table(table_path: str, out_csv: Path) -> Path:
     return out_csv
 
 
-def step_size_check(params: prm.Parameters, speeds, dt: float) -> list[dict]:
-    """a_v,max and departure a_max (m/s^2) at dt, dt/2, dt/4 (dt in s, aero on); errors
-    against dt/4 extrapolated (Richardson, second order) at each speed (km/h)."""
-    from ..physics.model import Model
-    from ..solvers.simulate import simulate
-
-    model = Model(params)
-    rows = []
-    for v in speeds:
-        vals = {}
-        for div in (1, 2, 4):
-            s = simulate(model, v, aero=True, dt=dt / div).summary
-            vals[div] = (s.a_v_max, s.a_mid_max_departure)
-        row = dict(speed_kmh=float(v), aero=True)
-        for j, name in enumerate(("a_v_max", "a_mid_max_departure")):
-            f1, f2, f4 = (vals[d][j] for d in (1, 2, 4))
-            ref = f4 + (f4 - f2) / 3.0            # Richardson, p = 2
-            row[name] = {f"dt/{d}": vals[d][j] for d in (1, 2, 4)}
-            row[name]["extrapolated"] = ref
-            row[name]["error"] = {f"dt/{d}": abs(vals[d][j] / ref - 1) for d in (1, 2, 4)}
-            e1, e2 = abs(f1 - ref), abs(f2 - ref)
-            row[name]["observed_order"] = math.log2(e1 / e2) if e1 > 0 and e2 > 0 else float("nan")
-        rows.append(row)
-    return rows
-
-
-def _sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress) -> list[dict]:
+def _sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress,
+                 dt: float, seeds: list[int] | None = None) -> list[dict]:
     """Claim 3 under other aerodynamic tables: twice the coefficients, and the table
-    mirrored in alpha (opposite slopes). One dict per variant: its name, speeds (km/h), the
-    aero-on / aero-off a_v,max ratios and their mean at >= 600 km/h."""
+    mirrored in alpha (opposite slopes), at ``speeds`` (km/h), on ``seeds`` (None: the
+    parameters' own seed). One dict per variant: its name,
+    speeds (km/h), the aero-on / aero-off a_v,max ratios (mean of the per-seed paired ratios;
+    NaN where every seed failed), their mean at >= 600 km/h (the per-seed band means, failed
+    seeds left out) with its interval (``ci_600_700``), ``seeds`` and ``failed`` (its failed
+    runs, see :func:`~maglev_ctrl.studies.paper_checks.sweep_failures`)."""
     from .sweep import run_sweep
 
-    flipped = flipped_table(params.aero.table, out / "aero_table_mirrored.csv")
+    seeds = [int(params.irregularity.seed)] if seeds is None else list(seeds)
+    # the mirrored table lives with its sweep, so the sweep's params.toml names it relative
+    # to itself and the folder (or the whole study) can be moved
+    flipped = flipped_table(params.aero.table,
+                            out / "sensitivity" / "mirrored" / "aero_table_mirrored.csv")
     variants = [("coefficients x2", params.replace(**{"aero.scale": 2.0 * params.aero.scale})),
-                ("mirrored table (opposite dC/dalpha)", params.replace(**{"aero.table": str(flipped)}))]
+                ("mirrored table (opposite dC/dalpha)",
+                 params.replace(**{"aero.table": str(flipped.resolve())}))]
     rows = []
     for name, p in variants:
         folder = out / "sensitivity" / name.split()[0].replace("(", "")
-        ds = run_sweep(p, speeds, aero=("on", "off"), out=folder, workers=workers, progress=progress)
+        ds = run_sweep(p, speeds, aero=("on", "off"), seeds=seeds, out=folder, workers=workers,
+                       progress=progress)
         ratio = _aero_ratio(ds, "a_v_max")
-        top = ratio.where(ratio.speed_kmh >= 600, drop=True)
+        top = ens.interval(ens.band_samples(ens.paired_ratio(ds, "a_v_max"), 600.0, 700.01))
         rows.append(dict(variant=name, speeds_kmh=ratio.speed_kmh.values.tolist(),
-                         ratios=ratio.values.tolist(),
-                         ratio_600_700=float(top.mean()) if top.size else float("nan")))
+                         ratios=ratio.values.tolist(), ratio_600_700=top["mean"],
+                         ci_600_700=[top["lo"], top["hi"]], seeds=len(seeds),
+                         failed=chk.sweep_failures(ds, folder, f"sensitivity: {name}", dt)))
     return rows
 
 
@@ -312,7 +173,8 @@ def excitation_speeds(params: prm.Parameters, lo_kmh: float, hi_kmh: float,
 
 def fig7_peaks(ds: xr.Dataset, params: prm.Parameters, aero: str = "off") -> list[dict]:
     """Fig. 7's peaks (local maxima of the departure girder's a_max over speed with a
-    prominence of at least 8 % of their height, ``aero`` off by default, seed mean) with the
+    prominence of at least 8 % of their height, ``aero`` off by default, seed mean, failed
+    runs left out) with the
     mode that dominates each (the run's modal decomposition) and the excitation of that mode
     nearest the peak speed (within 10 %)."""
     da = _sel(ds, "a_mid_max_departure", aero)
@@ -323,9 +185,10 @@ def fig7_peaks(ds: xr.Dataset, params: prm.Parameters, aero: str = "off") -> lis
 
     exc = excitation_speeds(params, 0.0, 1e4)
     out = []
-    yy = np.where(np.isfinite(y), y, 0.0)
+    ok = np.flatnonzero(np.isfinite(y))              # failed runs are left out, not zeros
+    yy = y[ok]
     peaks, _ = find_peaks(yy, prominence=0.08 * yy)    # a peak stands out by 8 % of itself
-    for i in peaks:
+    for i in ok[peaks]:
         n = int(dom[i]) if np.isfinite(dom[i]) else None
         cand = [e for e in exc if e["mode"] == n and abs(e["speed_kmh"] / v[i] - 1) <= 0.1]
         best = min(cand, key=lambda e: abs(e["speed_kmh"] - v[i]), default=None)
@@ -350,32 +213,47 @@ def comfort_and_actuator(ds: xr.Dataset, speeds_kmh=(100.0, 300.0, 500.0, 700.0)
 
 
 def _recheck(variant: prm.Parameters, ds: xr.Dataset, out: Path, *, quick: bool, workers,
-             scheduler, progress) -> tuple[list, list[dict]]:
+             scheduler, progress, dt: float, failures=(), step_errors=None,
+             part: str = "re-check") -> tuple[list, list[dict], list[dict]]:
     """The sweep again with ``variant`` on a coarser grid (every 100 km/h with ``quick``, else
-    every 50 km/h), aero on and off, into ``out``; each claim's verdict on the same speeds
-    of ``ds`` and of the variant, and whether it changed."""
+    every 50 km/h), aero on and off, on the study's first seed only, into ``out``; each
+    claim's verdict on the same speeds and seed of ``ds`` (its ``failures``) and of the
+    variant (its own failed runs), both against the study's ``step_errors``, and whether it
+    changed. Returns the speeds (km/h), the rows and the variant's failed runs."""
     from .sweep import run_sweep
 
     speeds = np.arange(100.0, 700.01, 100.0 if quick else 50.0)
-    ds_var = run_sweep(variant, speeds, aero=("on", "off"), out=out, workers=workers,
-                       scheduler=scheduler, progress=progress)
+    seed = int(variant.irregularity.seed)
+    ds_var = run_sweep(variant, speeds, aero=("on", "off"), seeds=[seed], out=out,
+                       workers=workers, scheduler=scheduler, progress=progress)
+    var_failed = chk.sweep_failures(ds_var, out, part, dt)
     h0 = variant.magnet.nominal_gap_m
-    base = {v["claim"]: v for v in claim_verdicts(ds.sel(speed_kmh=speeds), h0)}
+    base_failed = [f for f in failures if f["speed_kmh"] in set(speeds.tolist())
+                   and f.get("seed") in (None, seed)]
+    base_ds = ds.sel(speed_kmh=speeds)
+    base_ds = base_ds.sel(seed=[seed]) if "seed" in ds.dims else base_ds
+    base = {v["claim"]: v for v in claim_verdicts(base_ds, h0,
+                                                   failures=base_failed, step_errors=step_errors)}
     rows = []
-    for v in claim_verdicts(ds_var, h0):
+    for v in claim_verdicts(ds_var, h0, failures=var_failed, step_errors=step_errors):
         b = base[v["claim"]]
         rows.append(dict(claim=v["claim"], holds_base=b["holds"], holds_variant=v["holds"],
-                         changed=b["holds"] != v["holds"], evidence_variant=v["evidence"]))
-    return speeds.tolist(), rows
+                         state_base=b["state"], state_variant=v["state"],
+                         changed=b["state"] != v["state"], evidence_variant=v["evidence"],
+                         reason_variant=v["reason"]))
+    return speeds.tolist(), rows, var_failed
 
 
 def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict:
-    """The claims re-checked with one more girder mode per span (``out/modal_check``)."""
+    """The claims re-checked with one more girder mode per span (``out/modal_check``); ``kw``
+    as :func:`_recheck`'s."""
     n = params.guideway.modes_per_span
     more = params.replace(**{"guideway.modes_per_span": n + 1})
-    speeds, rows = _recheck(more, ds, out / "modal_check", **kw)
+    speeds, rows, failed = _recheck(more, ds, out / "modal_check", part="modal check", **kw)
     return dict(label=f"{n + 1} instead of {n} girder modes per span", folder="modal_check",
-                base=f"{n} modes", variant=f"{n + 1} modes", speeds_kmh=speeds, claims=rows)
+                seed=int(params.irregularity.seed),
+                base=f"{n} modes", variant=f"{n + 1} modes", speeds_kmh=speeds, claims=rows,
+                failed=failed)
 
 
 def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict | None:
@@ -384,31 +262,36 @@ def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> d
     limit = params.verdict.check_voltage_limit_V
     if not math.isfinite(limit) or limit >= params.magnet.voltage_limit_V:
         return None
-    speeds, rows = _recheck(params.replace(**{"magnet.voltage_limit_V": limit}), ds,
-                            out / "actuator_check", **kw)
+    speeds, rows, failed = _recheck(params.replace(**{"magnet.voltage_limit_V": limit}), ds,
+                                    out / "actuator_check", part="actuator check", **kw)
     return dict(label=f"a {limit:g} V amplifier (coil voltage saturation, current >= 0, "
                       "anti-windup)", folder="actuator_check", base="ideal amplifier",
-                variant=f"{limit:g} V", speeds_kmh=speeds, claims=rows)
+                seed=int(params.irregularity.seed),
+                variant=f"{limit:g} V", speeds_kmh=speeds, claims=rows, failed=failed)
 
 
-def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict]) -> dict:
+def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],
+                 failed: list[dict] = ()) -> dict:
     """Everything the figures draw (see :func:`~maglev_ctrl.studies.paper_report.write_figures`):
-    Fig. 5's profile and PSD, the curves of Figs. 6-7 (speed km/h, m/s^2), the first
-    computed excitation speeds of the girder modes (:func:`excitation_speeds`), the aero-on /
-    aero-off ratios and the table variants."""
+    Fig. 5's profile and PSD, the curves of Figs. 6-7 (the ensemble mean and 5-95 % band
+    over the seeds, :func:`~maglev_ctrl.studies.paper_ensemble.spread`: speed km/h, m/s^2,
+    seeds used), the first computed excitation speeds of the girder modes
+    (:func:`excitation_speeds`), the aero-on / aero-off ratios (the same statistics of the
+    per-seed paired ratios), the table variants and the speeds of the failed runs
+    (``failed``: aero -> km/h; they are left out of the statistics)."""
     from ..physics.model import Model
-
-    def curve(da: xr.DataArray) -> tuple:
-        return da.speed_kmh.values, da.values
 
     model = Model(params)
     responses = ("a_v_max", "a_mid_max_departure")
-    curves = {var: {aero: curve(_sel(ds, var, aero)) for aero in ("off", "on")} for var in responses}
-    ratios = {var: curve(_aero_ratio(ds, var)) for var in responses}
+    curves = {var: {aero: ens.spread(ds[var].sel(aero=aero)) for aero in ("off", "on")}
+              for var in responses}
+    ratios = {var: ens.spread(ens.paired_ratio(ds, var)) for var in responses}
     return dict(irregularity=_irregularity_data(model, params), curves=curves, ratios=ratios,
                 excitations=[e for e in excitation_speeds(params, 100.0, 700.0)
                              if e["kind"] == "magnet passing" and e["k"] <= 3],
-                variants=[(s["variant"], s["speeds_kmh"], s["ratios"]) for s in sens])
+                variants=[(s["variant"], s["speeds_kmh"], s["ratios"]) for s in sens],
+                failed={a: sorted({f["speed_kmh"] for f in failed if f["aero"] == a})
+                        for a in ("off", "on")})
 
 
 # ---- the study --------------------------------------------------------------------------------
@@ -417,13 +300,63 @@ def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict]) -> di
 class StudyResult:
     """What :func:`paper_study` returns (its files are in ``out``).
 
-    ``verdicts``: one dict per claim (:func:`claim_verdicts`); ``timings``: wall time of each
-    stage, s; ``failed``: the runs that did not complete (speed km/h, aero, status)."""
+    ``verdicts``: one dict per claim (:func:`claim_verdicts`: ``holds`` True / False / None,
+    ``state``, ``reason``); ``timings``: wall time of each stage, s; ``failed``: the runs of
+    the main sweep that did not complete; ``failures``: every failed run of the study (main
+    sweep, sensitivity, step-size check, re-checks: part, speed km/h, aero, dt s, status,
+    reason, time s); ``step_flag``: :func:`~maglev_ctrl.studies.paper_checks.step_flag`;
+    ``warnings``: the lines the study wrote on stderr; ``seeds``: the main sweep's
+    irregularity seeds."""
 
     out: Path
     verdicts: list
     timings: dict
     failed: list = field(default_factory=list)
+    failures: list = field(default_factory=list)
+    step_flag: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    seeds: list = field(default_factory=list)
+
+
+def _warn(flag: dict) -> list[str]:
+    """The study's warning when its step is too coarse, written on stderr (one line)."""
+    lines = [f"maglev-ctrl: warning: {flag['message']}"] if flag["too_coarse"] else []
+    for line in lines:
+        print(line, file=sys.stderr)
+    return lines
+
+
+def _step_advice(model, speed_kmh: float) -> list[dict] | None:
+    """The resolution rule of ``solvers.resolution.step_advice`` at ``speed_kmh`` (the
+    study's top speed) as ``[dict(speed_kmh, dt_max_s, reason)]``; None if that module is
+    not there."""
+    try:
+        from ..solvers.resolution import step_advice
+    except ImportError:
+        return None
+    a = step_advice(model, speed_kmh)
+    return [dict(speed_kmh=float(speed_kmh), dt_max_s=float(a.dt_max_s), reason=str(a.reason))]
+
+
+def _step_checks(tuned: prm.Parameters, ds: xr.Dataset, failed: list[dict], speeds,
+                 dt: float) -> dict:
+    """The step-size check at ``speeds`` (km/h; a speed whose run fails at dt is replaced by
+    the highest completed speed below it), the contacts of ``failed`` re-run at dt/2, the
+    step errors and the step flag (:mod:`~maglev_ctrl.studies.paper_checks`)."""
+    from ..physics.model import Model
+
+    model = Model(tuned)
+    steps = step_size_check(tuned, speeds, dt, model=model)
+    bad = {f["speed_kmh"] for f in failed}
+    extra = chk.fallback_speeds(steps, [float(v) for v in ds.speed_kmh.values if v not in bad])
+    if extra:
+        steps += step_size_check(tuned, extra, dt, model=model)
+    ratios = chk.ratio_rows(steps)
+    chk.confirm_contacts(tuned, failed, dt)
+    errors = chk.step_errors(steps, ratios, {(f["speed_kmh"], f["aero"]) for f in failed})
+    flag = chk.step_flag(steps, ratios, dt, _step_advice(model, float(ds.speed_kmh.max())))
+    return dict(steps=steps, ratios=ratios, errors=errors, flag=flag,
+                failed=[f for r in steps for f in r["failed"]])
 
 
 def _tune(params: prm.Parameters, out: Path, quick: bool):
@@ -443,13 +376,45 @@ def _tune(params: prm.Parameters, out: Path, quick: bool):
     figures = tuning_report.write(tuning, out / "tuning")
     write_text(out / "zn_report.md", tuning_report.report_markdown(tuning, figures, "tuning/"))
     tuned = tuning.tuned_params()
-    write_text(out / "tuned_params.toml", prm.dumps(tuned))
+    prm.save(tuned, out / "tuned_params.toml")      # its aero.table resolves from the file
     return tuning, tuned
+
+
+def _first_seed_checks(tuned: prm.Parameters, ds: xr.Dataset, failed: list[dict], seed: int,
+                       quick: bool, dt: float) -> dict:
+    """:func:`_step_checks` on the first seed (its failed runs); the contacts of the other
+    seeds are re-run at dt/2 too (with their own seed)."""
+    first = [f for f in failed if f.get("seed") in (None, seed)]
+    sc = _step_checks(tuned, ds.sel(seed=[seed]) if "seed" in ds.dims else ds, first,
+                      [700.0] if quick else [300.0, 500.0, 700.0], dt)
+    chk.confirm_contacts(tuned, [f for f in failed if f not in first], dt)
+    return sc
+
+
+def _step_json(sc: dict) -> dict:
+    """verdicts.json's step-size entries."""
+    return dict(step_size=sc["steps"], step_size_ratios=sc["ratios"],
+                step_errors=list(sc["errors"].values()), step_flag=sc["flag"])
+
+
+def _ensemble_summary(ds: xr.Dataset, seeds: list[int], sens_seeds: list[int]) -> dict:
+    """verdicts.json's ``ensemble``: the seeds, the interval method, the per-band ratios
+    with their intervals (:func:`band_ratios`) and what ran on fewer seeds."""
+    from .paper_verdicts import statistical_criterion
+
+    return dict(seeds=seeds, n_seeds=len(seeds), confidence=ens.CONFIDENCE,
+                method=ens.METHOD if len(seeds) > 1 else ens.ONE_SEED,
+                criterion=statistical_criterion(len(seeds)),
+                band_ratios={v: band_ratios(ds, v) for v in ("a_v_max", "a_mid_max_departure")},
+                fewer_seeds={"sensitivity": sens_seeds, "step-size check": seeds[:1],
+                             "modal check": seeds[:1], "actuator check": seeds[:1],
+                             "contacts re-run at dt/2": "the failed run's own seed"})
 
 
 def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
                 dt: float | None = None, workers: int | None = None,
-                scheduler: str | None = None, progress: bool = True) -> StudyResult:
+                scheduler: str | None = None, progress: bool = True,
+                seeds: int = DEFAULT_SEEDS) -> StudyResult:
     """Run the whole paper study and write its files into ``out`` (see module docstring).
 
     Parameters
@@ -461,53 +426,68 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     quick : coarse grid (100 km/h steps), fewer sensitivity and step-size speeds
     dt : time step, s (default: ``params.simulation.dt_s``)
     workers, scheduler, progress : passed to :func:`~maglev_ctrl.studies.sweep.run_sweep`
+    seeds : irregularity seeds of the main sweep (1-1000; :func:`study_seeds`: from the
+        parameters' own seed). The sensitivity uses the first :data:`SENSITIVITY_SEEDS`,
+        the step-size check and the re-checks the first one only
 
-    Every argument after ``out`` is keyword-only.
+    Failed runs do not stop the study: they are left out and listed (``report.md``,
+    ``verdicts.json: failed_runs``). When dt is coarser than the figures need the study
+    writes one ``maglev-ctrl: warning: ...`` line on stderr (also in the result's
+    ``warnings``). Every argument after ``out`` is keyword-only.
     """
     from . import paper_report
-    from .sweep import run_sweep
+    from .sweep import check_scheduler, run_sweep
 
-    out = Path(out)
+    seed_list = study_seeds(params, seeds)
+    check_scheduler(scheduler, workers)   # before any work: nothing written for a bad one
+    out, timings, t0 = Path(out), {}, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    timings = {}
-    t0 = time.perf_counter()
     if dt is not None:
         params = params.replace(**{"simulation.dt_s": dt})
     dt = params.simulation.dt_s
     tuning, tuned = _tune(params, out, quick)
     timings["tuning_s"] = time.perf_counter() - t0
-    speeds = np.arange(100.0, 700.01, 100.0 if quick else 5.0)
     t1 = time.perf_counter()
-    ds = run_sweep(tuned, speeds, aero=("on", "off"), out=out / "sweep_runs", workers=workers,
+    ds = run_sweep(tuned, np.arange(100.0, 700.01, 100.0 if quick else 5.0), aero=("on", "off"),
+                   seeds=seed_list, out=out / "sweep_runs", workers=workers,
                    scheduler=scheduler, progress=progress)
+    failed = chk.sweep_failures(ds, out / "sweep_runs", "sweep", dt)
     timings["sweep_s"] = time.perf_counter() - t1
     write_netcdf(out / "sweep.nc", ds)
     t2 = time.perf_counter()
-    sens_speeds = np.array([300.0, 500.0, 700.0]) if quick else np.arange(400.0, 700.01, 50.0)
-    sens = _sensitivity(tuned, sens_speeds, out, workers, progress)
+    sens_seeds = seed_list[:SENSITIVITY_SEEDS]
+    sens = _sensitivity(tuned, np.array([300.0, 500.0, 700.0]) if quick else
+                        np.arange(400.0, 700.01, 50.0), out, workers, progress, dt, sens_seeds)
     timings["sensitivity_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
-    check_speeds = [700.0] if quick else [300.0, 500.0, 700.0]
-    steps = step_size_check(tuned, check_speeds, dt)
+    sc = _first_seed_checks(tuned, ds, failed, seed_list[0], quick, dt)
     timings["step_size_check_s"] = time.perf_counter() - t3
     t5 = time.perf_counter()
-    kw = dict(quick=quick, workers=workers, scheduler=scheduler, progress=progress)
+    kw = dict(quick=quick, workers=workers, scheduler=scheduler, progress=progress, dt=dt,
+              failures=failed, step_errors=sc["errors"])
     rechecks = [r for r in (modal_check(tuned, ds, out, **kw), actuator_check(tuned, ds, out, **kw))
                 if r is not None]
     timings["rechecks_s"] = time.perf_counter() - t5
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
-        figs = paper_report.write_figures(_figure_data(ds, tuned, sens), tmp)
-    verdicts = claim_verdicts(ds, params.magnet.nominal_gap_m, sens)
-    failed = _failed_runs(ds)
-    bands = list(zip(band_ratios(ds, "a_v_max"), band_ratios(ds, "a_mid_max_departure")))
+        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed), tmp)
+    verdicts = claim_verdicts(ds, params.magnet.nominal_gap_m, sens, failures=failed,
+                              step_errors=sc["errors"])
+    failures = (failed + [f for s in sens for f in s["failed"]] + sc["failed"]
+                + [f for r in rechecks for f in r["failed"]])
+    ensemble = _ensemble_summary(ds, seed_list, sens_seeds)
+    bands = list(zip(*ensemble["band_ratios"].values()))
     timings["figures_report_s"] = time.perf_counter() - t4
     timings["total_s"] = time.perf_counter() - t0
+    peaks = fig7_peaks(ds, tuned)
     write_text(out / "report.md", paper_report.report_markdown(
         params=params, tuned=tuned, tuning=tuning, speeds=ds.speed_kmh.values,
-        verdicts=verdicts, bands=bands, steps=steps, sens=sens, failed=failed, figures=figs,
-        timings=timings, quick=quick, dt=dt, peaks=fig7_peaks(ds, tuned), rechecks=rechecks,
-        comfort=comfort_and_actuator(ds)))
-    write_json(out / "verdicts.json", dict(verdicts=verdicts, step_size=steps, timings=timings,
-                                           rechecks=rechecks, fig7_peaks=fig7_peaks(ds, tuned)))
-    return StudyResult(out, verdicts, timings, failed)
+        verdicts=verdicts, bands=bands, steps=sc["steps"], sens=sens, failed=failures,
+        figures=figs, timings=timings, quick=quick, dt=dt, peaks=peaks, rechecks=rechecks,
+        comfort=comfort_and_actuator(ds), step_ratios=sc["ratios"], step_flag=sc["flag"],
+        step_errors=sc["errors"], ensemble=ensemble))
+    write_json(out / "verdicts.json", dict(
+        verdicts=verdicts, ensemble=ensemble, **_step_json(sc), failed_runs=failures,
+        timings=timings, rechecks=rechecks, fig7_peaks=peaks))
+    return StudyResult(out, verdicts, timings, failed, failures, sc["flag"], _warn(sc["flag"]),
+                       seed_list)
