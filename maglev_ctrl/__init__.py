@@ -71,6 +71,10 @@ _API = {
     "margin_study": ("studies.stability", "margin_study"),
     "modal_convergence_study": ("studies.convergence", "modal_convergence_study"),
     "over_girder": ("design.over_girder", "over_girder"),
+    "robust_design": ("design.robust_design", "robust_design"),
+    "RobustDesign": ("design.robust_design", "RobustDesign"),
+    "nonlinear_comparison": ("design.robust_design", "nonlinear_comparison"),
+    "write_design": ("design.robust_report", "write"),
 }
 
 __all__ = sorted([*_API, "__version__", "MaglevError", "ParameterError", "EquilibriumError",
