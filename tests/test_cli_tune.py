@@ -61,6 +61,10 @@ def test_tune_without_a_window_says_why(tmp_path):
     assert d["applicable"] is False and d["K_cr"] is None and d["Kp"] is None
     assert "no proportional gain" in d["reason"]
     assert "does not apply" in (tmp_path / "t" / "zn_report.md").read_text()
+    # g_h = g_d = 0: nothing printed or written says the gap-feedback reference is closed
+    for text in (r.stdout, (tmp_path / "t" / "zn_report.md").read_text(), json.dumps(d)):
+        assert "gap-feedback reference closed" not in text
+    assert "no gap feedback" in r.stdout.splitlines()[0], r.stdout
 
 
 def test_operating_point_without_equilibrium(tmp_path):
