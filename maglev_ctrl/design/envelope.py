@@ -48,10 +48,11 @@ import casadi as ca
 import numpy as np
 
 from ..errors import MaglevError
-from ..physics.model import N_INPUTS, Model
+from ..physics.model import Model
 from ..physics.trim import Trim
 from .disk import refine_peak, refined_disk_margins
-from .linearise import LinearPlant, _mode_shapes_at, plant_state_indices
+from .linearise import (LinearPlant, check_equilibrium, open_loop_symbols, operating_point,
+                        plant_state_indices)
 from .margins import gain_window
 from .modes import UNCOUPLED_SHARE
 
@@ -161,21 +162,11 @@ def _jacobian_function(model: Model):
     built once per model from ``Model.plant`` (``p`` with Kp = Ki = Kd = g_h = g_d = 0)."""
 
     def build():
-        lay = model.layout
-        K, n2 = lay.n_magnets, lay.n_second
-        keep = plant_state_indices(model)
-        x = ca.SX.sym("x", 2 * n2 + len(keep))
-        u_trim = ca.SX.sym("u_trim", K)
-        u, r, rd = ca.SX.sym("u", K), ca.SX.sym("r", K), ca.SX.sym("rd", K)
-        Phi, dPhi = ca.SX.sym("Phi", K, lay.n_girder), ca.SX.sym("dPhi", K, lay.n_girder)
-        p = ca.SX.sym("p", N_INPUTS)
-        y = ca.SX.zeros(lay.n_first)
-        for j, idx in enumerate(keep):
-            y[int(idx)] = x[2 * n2 + j]
-        F, ydot, _, _h, _, _, e = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, r, rd,
-                                             u + u_trim, p)
-        acc = F / ca.DM(model.mass_diagonal())
-        xdot = ca.vertcat(x[n2:2 * n2], acc, ydot[keep.tolist()])
+        K = model.layout.n_magnets
+        s = open_loop_symbols(model)
+        x, u, u_trim, r, rd, Phi, dPhi, p = (s[k] for k in ("x", "u", "u_trim", "r", "rd",
+                                                           "Phi", "dPhi", "p"))
+        xdot, acc, e = s["xdot"], s["acc"], s["e"]
         # e = gamma0 + g_h (h - h0) + g_d h' - gamma: its derivatives in g_h, g_d are the
         # gap deviation and the gap rate, as the model computes them
         from ..physics.inputs import FIELDS
@@ -209,19 +200,15 @@ def design_plant(model: Model, speed_kmh: float, position: float | None, gains: 
     p = model.run_inputs(speed_kmh, aero_on=aero and speed_kmh > 0,
                          gains={"kp": g["kp"], "ki": g["ki"], "gap_gain": g["gap_gain"],
                                     "gap_rate_gain": g["gap_rate_gain"]})
-    Phi, dPhi = _mode_shapes_at(model, at)
-    trim = model.trim(p, Phi, integral=True)
-    keep = plant_state_indices(model)
-    x0 = np.concatenate([trim.q, np.zeros(n2), trim.y[keep]])
+    Phi, dPhi, trim, x0 = operating_point(model, p, at)
     p0 = p.open_loop().replace(gap_gain=0.0, gap_rate_gain=0.0).vector()
     out = [np.asarray(m) for m in _jacobian_function(model)(x0, trim.u, Phi, dPhi, p0)]
     A, B, E, Ce0, Fe0, Ch, Fh, Cdh, Fdh, Ca, Fa, xd0, De = out
-    if not np.allclose(xd0.ravel()[n2:], 0, atol=1e-6) or np.max(np.abs(xd0[:n2])) > 0:
-        raise MaglevError(f"the operating point at {speed_kmh:g} km/h is not an equilibrium")
+    check_equilibrium(xd0, n2, f"the operating point at {speed_kmh:g} km/h")
     assert not np.any(De), "the flux error has no direct term in the voltage command"
     qn = lay.second_order_names()
     yn = lay.first_order_names()
-    names = qn + [f"d{n}" for n in qn] + [yn[int(i)] for i in keep]
+    names = qn + [f"d{n}" for n in qn] + [yn[int(i)] for i in plant_state_indices(model)]
     girder = np.array([n.startswith(("q_w", "dq_w")) for n in names])
     P = model.params
     return DesignPlant(float(speed_kmh), "approach" if position is None else "girder",

@@ -26,7 +26,8 @@ from ..errors import MaglevError
 from ..physics.model import N_INPUTS, Model
 from ..physics.trim import Trim
 
-__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "linearisation_function"]
+__all__ = ["LinearPlant", "linearize", "OPERATING_POINTS", "linearisation_function",
+           "open_loop_symbols", "operating_point", "check_equilibrium"]
 
 OPERATING_POINTS = ("approach", "midspan")
 
@@ -149,26 +150,62 @@ def linearisation_function(model: Model):
     return model.cached("linearisation", lambda: _build_linearisation(model))
 
 
-def _build_linearisation(model: Model):
+def open_loop_symbols(model: Model) -> dict:
+    """The open loop of ``Model.plant`` in the plant state ``x = [q, q', y_plant]`` (SX):
+    the symbols ``x, u, u_trim, r, rd, Phi, dPhi, p`` and the expressions ``xdot``, ``acc``
+    (the second-order accelerations), ``e`` (flux errors) and ``h`` (gaps). The one
+    statement of the linearised plant that :func:`linearisation_function` and the robust
+    design's Jacobians (:mod:`~maglev_ctrl.design.envelope`) differentiate."""
     lay = model.layout
     K, n2 = lay.n_magnets, lay.n_second
     keep_y = plant_state_indices(model)
-    x = ca.SX.sym("x", 2 * n2 + len(keep_y))
-    u, u_trim = ca.SX.sym("u", K), ca.SX.sym("u_trim", K)
-    Phi, dPhi = ca.SX.sym("Phi", K, lay.n_girder), ca.SX.sym("dPhi", K, lay.n_girder)
-    p = ca.SX.sym("p", N_INPUTS)
+    sym = dict(x=ca.SX.sym("x", 2 * n2 + len(keep_y)), u=ca.SX.sym("u", K),
+               u_trim=ca.SX.sym("u_trim", K), r=ca.SX.sym("r", K), rd=ca.SX.sym("rd", K),
+               Phi=ca.SX.sym("Phi", K, lay.n_girder), dPhi=ca.SX.sym("dPhi", K, lay.n_girder),
+               p=ca.SX.sym("p", N_INPUTS))
+    x = sym["x"]
     y = ca.SX.zeros(lay.n_first)
     for j, idx in enumerate(keep_y):
         y[int(idx)] = x[2 * n2 + j]
-    zK = ca.SX.zeros(K)
-    F, ydot, _, h, _, _, e = model.plant(x[:n2], x[n2:2 * n2], y, Phi, dPhi, zK, zK,
-                                         u + u_trim, p)
-    xdot = ca.vertcat(x[n2:2 * n2], F / ca.DM(model.mass_diagonal()), ydot[keep_y.tolist()])
-    out = ca.vertcat(e, h)
-    fun = ca.Function("linearisation", [x, u, u_trim, Phi, dPhi, p],
-                      [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(out, x),
-                       ca.jacobian(out, u), xdot, out])
-    return fun
+    F, ydot, _, h, _, _, e = model.plant(x[:n2], x[n2:2 * n2], y, sym["Phi"], sym["dPhi"],
+                                         sym["r"], sym["rd"], sym["u"] + sym["u_trim"],
+                                         sym["p"])
+    acc = F / ca.DM(model.mass_diagonal())
+    return dict(sym, xdot=ca.vertcat(x[n2:2 * n2], acc, ydot[keep_y.tolist()]), acc=acc,
+                e=e, h=h)
+
+
+def _build_linearisation(model: Model):
+    s = open_loop_symbols(model)
+    zK = ca.DM.zeros(model.layout.n_magnets)
+    xdot, out = s["xdot"], ca.vertcat(s["e"], s["h"])
+    outs = [ca.jacobian(xdot, s["x"]), ca.jacobian(xdot, s["u"]), ca.jacobian(out, s["x"]),
+            ca.jacobian(out, s["u"]), xdot, out]
+    args = [s["x"], s["u"], s["u_trim"], s["Phi"], s["dPhi"], s["p"]]
+    # the rail is straight at a linearisation (r = r' = 0): substituted, not an input
+    outs = ca.substitute(outs, [s["r"], s["rd"]], [zK, zK])
+    return ca.Function("linearisation", args, outs)
+
+
+def operating_point(model: Model, p, at) -> tuple:
+    """``(Phi, dPhi, trim, x0)`` of the closed loop's trimmed equilibrium with run inputs
+    ``p`` at ``at`` ("approach", "midspan" or x/L over a girder): the frozen mode shapes
+    and slopes at the magnets, the :class:`~maglev_ctrl.physics.trim.Trim` and the plant
+    state ``x0 = [q, 0, y_plant]`` about which the plant is linearised."""
+    Phi, dPhi = _mode_shapes_at(model, at)
+    trim = model.trim(p, Phi, integral=True)
+    x0 = np.concatenate([trim.q, np.zeros(model.layout.n_second),
+                         trim.y[plant_state_indices(model)]])
+    return Phi, dPhi, trim, x0
+
+
+def check_equilibrium(xd0, n2: int, where: str = "the operating point") -> None:
+    """MaglevError unless the plant's state derivative ``xd0`` at the trim vanishes
+    (velocities exactly, the rest to 1e-6)."""
+    xd0 = np.asarray(xd0).ravel()
+    if np.max(np.abs(xd0[:n2])) > 0 or not np.allclose(xd0[n2:], 0, atol=1e-6):
+        raise MaglevError(f"{where} is not an equilibrium (max |x'| = "
+                          f"{np.max(np.abs(xd0)):.3g})")
 
 
 def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach", *,
@@ -201,17 +238,13 @@ def linearize(model: Model, speed_kmh: float = 0.0, at: str = "approach", *,
     lay = model.layout
     K, n2 = lay.n_magnets, lay.n_second
     p = model.run_inputs(speed_kmh, aero_on=aero, gains=gains)
-    Phi, dPhi = _mode_shapes_at(model, at)
-    trim = model.trim(p, Phi, integral=True)
+    Phi, dPhi, trim, x0 = operating_point(model, p, at)
     keep_y = plant_state_indices(model)
     p_open = p.open_loop().vector()             # Kp = Ki = Kd = 0: the PI is outside
-    x0 = np.concatenate([trim.q, np.zeros(n2), trim.y[keep_y]])
     jac = linearisation_function(model)
     A, B, C, D, xd0, out0 = (np.asarray(a) for a in jac(x0, np.zeros(K), trim.u, Phi, dPhi,
                                                          p_open))
-    if np.max(np.abs(xd0[:n2])) > 0 or not np.allclose(xd0.ravel()[n2:], 0, atol=1e-6):
-        raise MaglevError(f"the operating point is not an equilibrium (max |x'| = "
-                          f"{np.max(np.abs(xd0)):.3g})")
+    check_equilibrium(xd0, n2)
     qn = lay.second_order_names()
     yn = lay.first_order_names()
     states = qn + [f"d{n}" for n in qn] + [yn[int(i)] for i in keep_y]

@@ -97,7 +97,7 @@ def run_idas(model: Model, route: Route, p: RunInputs, eq, rtol: float, *,
     names = _reference_names(model, n2)
     pv = p.vector()
     x0 = reference_initial_state(model, eq)
-    cols, outs, failure, k = [x0[:, None]], [], None, 0
+    cols, outs, failure, k, out_maps = [x0[:, None]], [], None, 0, {}
     with InterruptWatch(defer=False) as watch, np.errstate(all="ignore"):
         try:
             while k < n_steps and failure is None:
@@ -107,8 +107,10 @@ def run_idas(model: Model, route: Route, p: RunInputs, eq, rtol: float, *,
                 T = sol.shape[1]
                 if T:
                     tk = (k + 1 + np.arange(T)) * dt
+                    if T not in out_maps:     # one mapped Function per chunk length
+                        out_maps[T] = out_fun.map(T)
                     acc, G, h, V, i = (np.asarray(a) for a in
-                                       out_fun.map(T)(sol, tk[None, :], pv))
+                                       out_maps[T](sol, tk[None, :], pv))
                     out = np.vstack([G, h, V, i])
                     idx, err = first_failure(model, h, None, tk, step0=k, t_before=k * dt,
                                              channels=((names[0], sol), (names[1], out)))
