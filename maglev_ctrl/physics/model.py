@@ -31,7 +31,6 @@ them are functions of time only; integrators pass them in (``Phi``, ``dPhi``, ``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
@@ -44,11 +43,11 @@ from . import irregularity as irr
 from . import plant
 from .inputs import SIZE as N_INPUTS
 from .inputs import RunInputs
+from .layout import VEHICLE_DOFS, Layout  # noqa: F401  (re-exported: model.Layout)
 from .parameters import Parameters
 
 __all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "kmh", "N_INPUTS"]
 
-VEHICLE_DOFS = ("u_b", "theta_b", "u_v", "theta_v")
 
 
 def kmh(speed_kmh: float) -> float:
@@ -85,49 +84,6 @@ def _modal_damping(g, modal_mass: float, modal_stiffness: np.ndarray,
     return 2.0 * zeta * omega * modal_mass
 
 
-@dataclass(frozen=True)
-class Layout:
-    """Sizes and index ranges of the model's state vectors."""
-
-    n_magnets: int
-    n_modes: int
-    n_window: int
-    pade_order: int
-    derivative: bool = False
-
-    @property
-    def n_girder(self) -> int:
-        return self.n_window * self.n_modes
-
-    @property
-    def n_second(self) -> int:
-        return 4 + self.n_girder
-
-    @property
-    def n_delay(self) -> int:
-        return self.n_magnets * self.pade_order
-
-    @property
-    def n_deriv(self) -> int:
-        return self.n_magnets if self.derivative else 0
-
-    @property
-    def n_first(self) -> int:
-        return 2 * self.n_magnets + self.n_deriv + self.n_delay
-
-    def first_order_names(self) -> list[str]:
-        """Names of ``y``: fluxes, flux-error integrals, derivative filters, delay states."""
-        K = self.n_magnets
-        return ([f"gamma_{k + 1}" for k in range(K)] + [f"z_{k + 1}" for k in range(K)]
-                + [f"xfilt_{k + 1}" for k in range(self.n_deriv)]
-                + [f"xdelay_{k + 1}_{j + 1}" for k in range(K) for j in range(self.pade_order)])
-
-    def second_order_names(self) -> list[str]:
-        """Names of ``q``: vehicle DOFs, then window span j (0-based offset), mode n."""
-        return list(VEHICLE_DOFS) + [f"q_w{j}_{n + 1}" for j in range(self.n_window)
-                                     for n in range(self.n_modes)]
-
-
 class Model:
     """CasADi functions of the plant for one parameter set.
 
@@ -144,11 +100,7 @@ class Model:
         self.params = params
         v, g, mg = params.vehicle, params.guideway, params.magnet
         self.offsets = np.array(params.magnet_offsets_m)
-        extent = float(self.offsets.max() - self.offsets.min())
-        n_window = int(math.floor(extent / g.span_length_m)) + 2
-        c = params.controller
-        self.layout = Layout(v.n_magnets, g.modes_per_span, n_window,
-                             c.pade_order if c.loop_delay_s > 0 else 0, c.kd > 0)
+        self.layout = Layout.of(params)
         self.table = aero_mod.load_table(params.aero.table)
         self.G0 = params.magnet_force0_N
         self.kappa0 = params.kappa0
@@ -171,6 +123,7 @@ class Model:
         self.modal_damping = _modal_damping(g, self.modal_mass, self.modal_stiffness,
                                             self.omega_modes)  # N s/m, per mode
         # Pade realisation of the loop delay (a control.StateSpace, one per magnet)
+        c = params.controller
         if self.layout.pade_order:
             import control
 

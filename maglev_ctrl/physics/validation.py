@@ -122,20 +122,22 @@ def range_text(md) -> str:
 # ---- cross-field constraints ------------------------------------------------------------------
 
 def window_spans(params) -> int:
-    """Spans under the magnets at any time, the Newmark model's window (``Model.layout.
-    n_window``): ``floor((K-1) d / L) + 2``."""
-    offsets = params.magnet_offsets_m
-    return math.floor((max(offsets) - min(offsets)) / params.guideway.span_length_m) + 2
+    """Spans under the magnets at any time, the Newmark model's window
+    (:meth:`~maglev_ctrl.physics.layout.Layout.of`)."""
+    from .layout import Layout
+
+    return Layout.of(params).n_window
 
 
 def state_count(params) -> tuple[int, int]:
-    """``(second-order DOFs, first-order states)`` of the Newmark model: vehicle heave and
-    pitch of frame and body plus the window's girder modes; per magnet the flux, the
-    flux-error integral, the derivative filter (kd > 0) and the Pade states of the delay."""
-    g, c, K = params.guideway, params.controller, params.vehicle.n_magnets
-    n2 = 4 + window_spans(params) * g.modes_per_span
-    n1 = K * (2 + (1 if c.kd > 0 else 0) + (c.pade_order if c.loop_delay_s > 0 else 0))
-    return n2, n1
+    """``(second-order DOFs, first-order states)`` of the Newmark model
+    (:class:`~maglev_ctrl.physics.layout.Layout`): vehicle heave and pitch of frame and body
+    plus the window's girder modes; per magnet the flux, the flux-error integral, the
+    derivative filter (kd > 0) and the Pade states of the delay."""
+    from .layout import Layout
+
+    lay = Layout.of(params)
+    return lay.n_second, lay.n_first
 
 
 def check_cross_fields(params) -> None:
