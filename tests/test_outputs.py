@@ -179,7 +179,7 @@ def test_study_sensitivity_folder_can_be_moved(tmp_path, monkeypatch, capsys):
     """The paper study's mirrored-table variant keeps its table with its sweep, so
     ``sensitivity/mirrored/params.toml`` names it relative to itself: after the whole
     study folder is moved, the file still loads and names the moved table."""
-    from maglev_ctrl.studies.paper import _sensitivity
+    from maglev_ctrl.studies.paper_sensitivity import sensitivity as _sensitivity
 
     monkeypatch.chdir(tmp_path)
     params = prm.loads(SHORT)

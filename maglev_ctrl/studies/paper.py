@@ -45,7 +45,8 @@ from ..physics import parameters as prm
 from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_checks import step_size_check
-from .paper_verdicts import (BANDS, CLAIMS, _aero_ratio, _sel, band_ratios, claim_verdicts,
+from .paper_sensitivity import flipped_table, sensitivity
+from .paper_verdicts import (BANDS, CLAIMS, _sel, band_ratios, claim_verdicts,
                              status_names)
 
 __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "band_ratios",
@@ -74,53 +75,6 @@ def study_seeds(params: prm.Parameters, seeds) -> list[int]:
 
 
 # ---- the other computations -------------------------------------------------------------------
-
-def flipped_table(table_path: str, out_csv: Path) -> Path:
-    """The same coefficients mirrored in alpha (C(alpha) -> C(-alpha)): equal values at 0,
-    opposite slopes dC/dalpha. Written (atomically) as a CSV the model can read."""
-    from ..physics.aero import load_table
-
-    t = load_table(table_path)
-    a = -t.alpha_deg[::-1]
-    lines = ["# maglev_ctrl study variant: the table mirrored in alpha (opposite slopes)",
-             f"# source: {t.source}", "alpha_deg,C_y,C_M"]
-    lines += [f"{float(x)!r},{float(y)!r},{float(z)!r}" for x, y, z in zip(a, t.c_y[::-1], t.c_m[::-1])]
-    write_text(out_csv, "\n".join(lines) + "\n")
-    return out_csv
-
-
-def _sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress,
-                 dt: float, seeds: list[int] | None = None) -> list[dict]:
-    """Claim 3 under other aerodynamic tables: twice the coefficients, and the table
-    mirrored in alpha (opposite slopes), at ``speeds`` (km/h), on ``seeds`` (None: the
-    parameters' own seed). One dict per variant: its name,
-    speeds (km/h), the aero-on / aero-off a_v,max ratios (mean of the per-seed paired ratios;
-    NaN where every seed failed), their mean at >= 600 km/h (the per-seed band means, failed
-    seeds left out) with its interval (``ci_600_700``), ``seeds`` and ``failed`` (its failed
-    runs, see :func:`~maglev_ctrl.studies.paper_checks.sweep_failures`)."""
-    from .sweep import run_sweep
-
-    seeds = [int(params.irregularity.seed)] if seeds is None else list(seeds)
-    # the mirrored table lives with its sweep, so the sweep's params.toml names it relative
-    # to itself and the folder (or the whole study) can be moved
-    flipped = flipped_table(params.aero.table,
-                            out / "sensitivity" / "mirrored" / "aero_table_mirrored.csv")
-    variants = [("coefficients x2", params.replace(**{"aero.scale": 2.0 * params.aero.scale})),
-                ("mirrored table (opposite dC/dalpha)",
-                 params.replace(**{"aero.table": str(flipped.resolve())}))]
-    rows = []
-    for name, p in variants:
-        folder = out / "sensitivity" / name.split()[0].replace("(", "")
-        ds = run_sweep(p, speeds, aero=("on", "off"), seeds=seeds, out=folder, workers=workers,
-                       progress=progress)
-        ratio = _aero_ratio(ds, "a_v_max")
-        top = ens.interval(ens.band_samples(ens.paired_ratio(ds, "a_v_max"), 600.0, 700.01))
-        rows.append(dict(variant=name, speeds_kmh=ratio.speed_kmh.values.tolist(),
-                         ratios=ratio.values.tolist(), ratio_600_700=top["mean"],
-                         ci_600_700=[top["lo"], top["hi"]], seeds=len(seeds),
-                         failed=chk.sweep_failures(ds, folder, f"sensitivity: {name}", dt)))
-    return rows
-
 
 def _irregularity_data(model, params: prm.Parameters) -> dict:
     """Fig. 5's numbers: the profile under the vehicle's path (x m, r m, its rms m after the
@@ -456,8 +410,9 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     write_netcdf(out / "sweep.nc", ds)
     t2 = time.perf_counter()
     sens_seeds = seed_list[:SENSITIVITY_SEEDS]
-    sens = _sensitivity(tuned, np.array([300.0, 500.0, 700.0]) if quick else
-                        np.arange(400.0, 700.01, 50.0), out, workers, progress, dt, sens_seeds)
+    sens = sensitivity(tuned, np.array([300.0, 500.0, 700.0]) if quick else
+                       np.arange(400.0, 700.01, 50.0), out, workers, progress, dt, sens_seeds,
+                       scheduler=scheduler)
     timings["sensitivity_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
     sc = _first_seed_checks(tuned, ds, failed, seed_list[0], quick, dt)

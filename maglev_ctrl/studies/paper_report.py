@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..physics.parameters import NOT_IN_PAPER
 from ..render import closing_sections, fmt, md_table, pyplot, save_figure
+from .paper_verdicts import table_effect
 
 __all__ = ["report_markdown", "write_figures", "step_warning"]
 
@@ -230,16 +231,27 @@ def _sensitivity(sens: list[dict]) -> list[str]:
     L = ["### Sensitivity of claim 3 to the aerodynamic table\n",
          f"Each variant on {sens[0].get('seeds', 1)} seed(s) (mean of the per-seed paired "
          "ratios; the 600-700 km/h column with its interval when there are two seeds or "
-         "more).\n"]
-    L += md_table(["table", "speeds (km/h)", "aero-on / aero-off a_v,max", "600-700 km/h"],
+         "more). The variants of the table in use: its coefficients doubled; mirrored in "
+         "alpha (the same values at 0, opposite slopes); the lift at zero incidence reversed "
+         "with the slopes kept (a downward mean load: the magnets carry weight plus "
+         "downforce, the case of Wu et al.'s static instability); the pitching moment at zero "
+         "incidence reversed (nose down). The effect column reads the interval against 1.\n"]
+    L += md_table(["table", "speeds (km/h)", "aero-on / aero-off a_v,max", "600-700 km/h",
+                   "effect at 600-700 km/h"],
                   [[s["variant"], ", ".join(f"{v:g}" for v in s["speeds_kmh"]),
                     ", ".join("failed" if r is None or r != r else f"{r:.3f}"
                               for r in s["ratios"]),
                     _num(s["ratio_600_700"], ".4f") + (
                         f" [{_num(s['ci_600_700'][0], '.4f')}, {_num(s['ci_600_700'][1], '.4f')}]"
-                        if s.get("seeds", 1) > 1 and s.get("ci_600_700") else "")]
+                        if s.get("seeds", 1) > 1 and s.get("ci_600_700") else ""),
+                    table_effect(s)]
                    for s in sens])
     L.append("")
+    effects = {table_effect(s) for s in sens}
+    L.append("The direction of claim 3 (amplification at the top speeds) "
+             + ("is the same under every variant." if effects == {"amplifies"} else
+                "depends on the unknown table: " + "; ".join(
+                    f"{s['variant']}: {table_effect(s)}" for s in sens) + ".") + "\n")
     n = sum(len(s.get("failed") or []) for s in sens)
     if n:
         L.append(f"{n} runs of these variants failed (listed under Failed runs); their ratios "

@@ -33,7 +33,7 @@ import xarray as xr
 from . import paper_ensemble as ens
 
 __all__ = ["CLAIMS", "BANDS", "STATES", "Condition", "judge", "claim_verdicts", "band_ratios",
-           "status_names", "rank_margin", "figure_label", "failed_keys"]
+           "status_names", "rank_margin", "figure_label", "failed_keys", "table_effect"]
 
 CLAIMS = {
     1: "The Z-N-tuned PI controller keeps the vehicle levitated at every speed (100-700 km/h).",
@@ -455,10 +455,22 @@ def _claim_3(ds: xr.Dataset, sensitivity: list[dict] | None) -> tuple[list, str]
         f"{b['band']} km/h {_num(b['mean'], '.3f')}{_ivtxt(b['iv'])}" for b in bands)
     if sensitivity:
         ev += ". Sensitivity to the aerodynamic table (ratio at the top speed band): " + "; ".join(
-            f"{s['variant']}: {_num(s['ratio_600_700'], '.3f')}"
+            f"{s['variant']}: {_num(s['ratio_600_700'], '.3f')} ({table_effect(s)})"
             + (f" ({len(s['failed'])} runs failed)" if s.get("failed") else "")
             for s in sensitivity)
     return conds, ev
+
+
+def table_effect(s: dict) -> str:
+    """What a table variant's aero loads do to a_v,max at 600-700 km/h: "amplifies" /
+    "reduces" when the interval of its ratio (``ci_600_700``, one seed: the mean alone) lies
+    above / below 1, "undetermined" when it straddles 1 or is missing."""
+    lo, hi = (s.get("ci_600_700") or [None, None])
+    if s.get("seeds", 1) <= 1 or lo is None or lo != lo:
+        lo = hi = s.get("ratio_600_700")
+    if lo is None or hi is None or lo != lo or hi != hi:
+        return "undetermined"
+    return "amplifies" if lo > 1 else "reduces" if hi < 1 else "undetermined"
 
 
 def _dev_condition(b: dict, fig) -> Condition:
