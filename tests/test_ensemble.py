@@ -206,6 +206,9 @@ def test_a_small_real_ensemble_study_is_reproducible(tmp_path):
     assert [len(x) for x in doc["ensemble"]["band_ratios"].values()] == [6, 6]
     report = (tmp_path / "a" / "report.md").read_text()
     assert "Statistical criterion" in report and "2 of 2 seeds" in report
+    # the resource estimate counts the runs the study made (seeds included)
+    from maglev_ctrl.solvers.budget import study_runs
+    assert len(list((tmp_path / "a").rglob("runs/v*.json"))) == study_runs(True, 2)
 
     tuned = load(tmp_path / "a" / "tuned_params.toml")
     ds = run_sweep(tuned, np.arange(100.0, 700.01, 100.0), aero=("on", "off"), seeds=[1, 2],

@@ -24,7 +24,8 @@ def cmd_study_paper(args) -> int:
     out = output_folder(args.out)
     from ..solvers.budget import check_study
 
-    warn_if_large(check_study(params, quick=args.quick, workers=args.workers))
+    warn_if_large(check_study(params, quick=args.quick, workers=args.workers,
+                              seeds=args.seeds))
     res = paper_study(params, out, quick=args.quick, workers=args.workers,
                       scheduler=args.scheduler, progress=not args.no_progress, seeds=args.seeds)
     print(f"paper study ({'quick' if args.quick else 'full grid'}, {plural(args.seeds, 'seed')}) "

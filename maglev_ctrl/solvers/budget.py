@@ -334,11 +334,21 @@ def check_sweep(params, speeds_kmh, *, runs_per_speed: int = 1, workers: int | N
 #: the paper study's lowest speed, km/h, and its sweeps' runs (main grid, aero-table variants,
 #: the two re-checks; aero on and off), full and quick (docs/paper_study.md)
 STUDY_SPEED_MIN_KMH = 100.0
-STUDY_RUNS = {False: 2 * (121 + 2 * 7 + 2 * 13), True: 2 * (7 + 2 * 3 + 2 * 7)}
+STUDY_RUNS = {False: (121, 7, 13), True: (7, 3, 7)}
+#: the aerodynamic-table variants of the sensitivity and the seeds they use (at most)
+STUDY_VARIANTS, STUDY_SENSITIVITY_SEEDS = 4, 3
+
+
+def study_runs(quick: bool = False, seeds: int = 1) -> int:
+    """Runs of the paper study: its main sweep on ``seeds`` seeds, the sensitivity's variants
+    on up to 3 of them and the two re-checks on one (aero on and off each)."""
+    main, sens, recheck = STUDY_RUNS[bool(quick)]
+    return 2 * (main * seeds + STUDY_VARIANTS * sens * min(seeds, STUDY_SENSITIVITY_SEEDS)
+                + 2 * recheck)
 
 
 def estimate_study(params, *, quick: bool = False, dt: float | None = None,
-                   workers: int | None = None) -> Estimate:
+                   workers: int | None = None, seeds: int = 1) -> Estimate:
     """The paper study (:func:`~maglev_ctrl.studies.paper.paper_study`) at its heaviest:
     its sweeps from 100 km/h (the modal re-check with one more girder mode) on ``workers``
     processes (default: the CPUs), or its step-size check (one run at dt/4, at any speed
@@ -353,14 +363,15 @@ def estimate_study(params, *, quick: bool = False, dt: float | None = None,
     dt0 = params.simulation.dt_s if dt is None else dt
     fine = estimate_run(params, STUDY_SPEED_MIN_KMH, dt=max(dt0 / 4, 1e-6))
     memory = max(sweep.memory, fine.memory)
-    n_runs = STUDY_RUNS[bool(quick)]
+    n_runs = study_runs(quick, seeds)
     return Estimate(f"the paper study ({'quick' if quick else 'full grid'}, {w} "
                     f"worker{'s' if w > 1 else ''})", fine.steps, memory,
                     n_runs * RECORD_BYTES * 1.5 + REPORT_BYTES)
 
 
 def check_study(params, *, quick: bool = False, dt: float | None = None,
-                workers: int | None = None, max_memory=None, max_output=None) -> Estimate:
+                workers: int | None = None, seeds: int = 1, max_memory=None,
+                max_output=None) -> Estimate:
     """:func:`estimate_study`, refused above the limits (ResourceError)."""
-    return _refuse(estimate_study(params, quick=quick, dt=dt, workers=workers), max_memory,
-                   max_output, True)
+    return _refuse(estimate_study(params, quick=quick, dt=dt, workers=workers, seeds=seeds),
+                   max_memory, max_output, True)
