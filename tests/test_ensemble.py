@@ -222,3 +222,42 @@ def test_a_small_real_ensemble_study_is_reproducible(tmp_path):
     for x, y in zip(again, doc["verdicts"], strict=True):
         assert x["state"] == y["state"], (x["claim"], x["reason"], y["reason"])
         assert json.loads(json.dumps(json_clean(x["intervals"]))) == y["intervals"]
+
+
+# ---- Dask (last: a client leaves threads behind in this process) --------------------------------
+
+@pytest.mark.slow
+def test_the_ensemble_study_on_a_dask_cluster(tmp_path):
+    """The whole study (two spans, --quick, 2 seeds) on a LocalCluster of two worker
+    processes: every sweep of it (main, sensitivity, re-checks) ran on the cluster's
+    workers, and the main sweep and the verdicts equal the local process pool's."""
+    import os
+
+    from distributed import LocalCluster
+
+    from maglev_ctrl.physics.parameters import load, loads
+    from maglev_ctrl.studies.paper import paper_study
+    from maglev_ctrl.studies.sweep import run_sweep
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", processes=True,
+                      dashboard_address=None) as cluster:
+        res = paper_study(loads(SHORT), tmp_path / "dask", quick=True, seeds=2, progress=False,
+                          scheduler=cluster.scheduler_address)
+    assert res.seeds == [1, 2] and not res.failed
+    records = list((tmp_path / "dask").rglob("runs/v*.json"))
+    workers = {json.loads(f.read_text())["worker"] for f in records}
+    assert len(records) > 28 and os.getpid() not in {int(w.rsplit(":", 1)[1]) for w in workers}
+    for summary in (tmp_path / "dask").rglob("summary.json"):
+        if (summary.parent / "runs").is_dir():
+            assert json.loads(summary.read_text())["executor"]["kind"] == "dask", summary
+
+    tuned = load(tmp_path / "dask" / "tuned_params.toml")
+    local = run_sweep(tuned, np.arange(100.0, 700.01, 100.0), aero=("on", "off"), seeds=[1, 2],
+                      out=tmp_path / "local", workers=2, progress=False)
+    remote = xr.load_dataset(tmp_path / "dask" / "sweep.nc", engine="scipy")
+    for var in ("a_v_max", "a_mid_max_departure", "gap_min", "gap_max"):
+        assert np.array_equal(local[var].values, remote[var].values), var
+    doc = json.loads((tmp_path / "dask" / "verdicts.json").read_text())
+    again = claim_verdicts(local, tuned.magnet.nominal_gap_m, failures=[],
+                           step_errors=_step_errors(doc))
+    assert [x["state"] for x in again] == [y["state"] for y in doc["verdicts"]]

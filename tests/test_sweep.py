@@ -52,13 +52,15 @@ def numbers(ds: xr.Dataset) -> xr.Dataset:
 @pytest.mark.slow
 def test_killed_sweep_resumes_to_the_uninterrupted_dataset(tmp_path, capsys):
     """SIGKILL the whole sweep (parent and pool workers) once some runs are saved; the rerun
-    computes exactly the missing ones and ends with the uninterrupted sweep's numbers."""
+    computes exactly the missing ones and ends with the uninterrupted sweep's numbers. An
+    ensemble (two irregularity seeds), as the paper study runs it."""
     pfile = write(tmp_path / "short.toml", SHORT)
-    speeds = "60:300:10"                      # 25 speeds x 2 aero = 50 runs
-    n_total = 50
+    speeds = "60:300:20"                      # 13 speeds x 2 aero x 2 seeds = 52 runs
+    n_total = 52
     out = tmp_path / "killed"
     proc = subprocess.Popen(sweep_cli("--speeds", speeds, "--aero", "both", "--params", pfile,
-                                      "--workers", 2, "--no-progress", "--out", out),
+                                      "--seeds", 2, "--workers", 2, "--no-progress",
+                                      "--out", out),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
     runs = out / "runs"
@@ -80,7 +82,8 @@ def test_killed_sweep_resumes_to_the_uninterrupted_dataset(tmp_path, capsys):
     assert not (out / "sweep.nc").exists()
 
     rerun = subprocess.run(sweep_cli("--speeds", speeds, "--aero", "both", "--params", pfile,
-                                     "--workers", 2, "--no-progress", "--out", out),
+                                     "--seeds", 2, "--workers", 2, "--no-progress",
+                                     "--out", out),
                            capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -92,21 +95,21 @@ def test_killed_sweep_resumes_to_the_uninterrupted_dataset(tmp_path, capsys):
     for name, text in saved.items():           # the runs saved before the kill were not redone
         assert (runs / name).read_text() == text
 
-    reference = run_sweep(loads(SHORT), np.arange(60.0, 301.0, 10.0), aero="both",
+    reference = run_sweep(loads(SHORT), np.arange(60.0, 301.0, 20.0), aero="both", seeds=2,
                           out=tmp_path / "reference", workers=2, progress=False)
     assert capsys.readouterr().err == ""      # progress=False: silent
     resumed = xr.load_dataset(out / "sweep.nc", engine="scipy")
     on_disk = xr.load_dataset(tmp_path / "reference" / "sweep.nc", engine="scipy")
     xr.testing.assert_identical(numbers(resumed), numbers(on_disk))
     xr.testing.assert_identical(numbers(reference), numbers(on_disk))   # what it returns = file
-    assert resumed.sizes == {"speed_kmh": 25, "aero": 2, "seed": 1}
+    assert resumed.sizes == {"speed_kmh": 13, "aero": 2, "seed": 2}
     assert list(resumed.aero.values) == ["on", "off"]
-    assert int(resumed.seed[0]) == 1           # seeds=None: the parameters' own seed
+    assert list(resumed.seed.values) == [1, 2]   # from the parameters' own seed
     assert np.all(resumed.status.values == 0)
     assert np.all(np.isfinite(resumed.a_v_max.values))
     assert resumed.a_v_max.attrs["units"] == "m/s^2" and resumed.gap_min.attrs["units"] == "m"
     # a third start finds everything saved and computes nothing
-    third = run_sweep(loads(SHORT), np.arange(60.0, 301.0, 10.0), aero="both", out=out,
+    third = run_sweep(loads(SHORT), np.arange(60.0, 301.0, 20.0), aero="both", seeds=2, out=out,
                       workers=2, progress=False)
     s3 = json.loads((out / "summary.json").read_text())
     assert (s3["n_computed"], s3["n_reused"]) == (0, n_total)
