@@ -62,10 +62,13 @@ def test_the_car_body_rule_on_a_rigid_guideway():
 
 
 def test_idas_only_samples_the_peaks():
-    """IDAS: the output interval only samples; (w dt)^2 / 8 <= 5 % for the highest mode."""
+    """IDAS: the output interval only samples; 1 - cos(w dt / 2) <= 5 % for the highest
+    mode ((w dt)^2 / 8 to leading order)."""
     model = Model(paper())
     advice = step_advice(model, 700.0, integrator="idas")
-    assert advice.dt_max_s == pytest.approx(math.sqrt(8 * ACCURACY) / _omega(paper(), 3))
+    w = _omega(paper(), 3)
+    assert advice.dt_max_s == pytest.approx(2 * math.acos(1 - ACCURACY) / w, rel=1e-12)
+    assert advice.dt_max_s == pytest.approx(math.sqrt(8 * ACCURACY) / w, rel=0.01)
     assert advice.warning(1e-3) is None and advice.warning(2e-3)
 
 

@@ -31,6 +31,8 @@ class RunInputs:
     aero_on: Any = 0.0        #: 1: aerodynamic loads applied, 0: not
     tol: Any = 1e-6           #: Newton tolerance on the RMS scaled residual (fraction of G0)
     kd: Any = 0.0             #: derivative gain on the flux error, V m s/A
+    #: 1: girder modes pre-warped to Newmark's discrete frequency (plant.period_match_factors)
+    period_match: Any = 0.0
 
     @classmethod
     def of(cls, p) -> "RunInputs":

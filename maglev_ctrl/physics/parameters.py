@@ -251,6 +251,10 @@ class Simulation:
                             "last span", 0.0, 1e4)
     paper_literal: bool = _f(False, "-", "-", "reproduce the printed equations (eq 8 gap sign, "
                              "no girder deflection in the gap); for comparison only")
+    girder_period_match: bool = _f(False, "-", "-", "Newmark runs pre-warp each girder mode's "
+                                   "stiffness and damping so that the discrete oscillation has "
+                                   "the mode's own frequency (no period error; docs/model.md "
+                                   "s.4); false: the paper's plain Newmark")
 
 
 @dataclass(frozen=True)
@@ -554,7 +558,8 @@ def save(params: Parameters, path: str | Path) -> Path:
 RUN_INPUT_FIELDS = {"simulation.speed_kmh": 300.0, "simulation.dt_s": 1e-3,
                     "simulation.unbalanced_tol": 1e-6, "controller.kp": 1.0,
                     "controller.ki": 1.0, "controller.gap_gain": 1.0,
-                    "controller.gap_rate_gain": 1.0, "aero.enabled": True}
+                    "controller.gap_rate_gain": 1.0, "aero.enabled": True,
+                    "simulation.girder_period_match": False}
 
 
 def structural_text(params: Parameters) -> str:

@@ -216,6 +216,44 @@ def core_function(model) -> ca.Function:
                        ["Fv", "ydot", "G", "h", "V", "i", "e"])
 
 
+def period_match_factors(model, p) -> tuple:
+    """The factors ``(psi_n^2, psi_n)`` on each girder mode's stiffness and damping that
+    make Newmark's discrete oscillation of the mode have the mode's own frequency, or
+    ``(1, 1)`` when ``RunInputs.period_match`` is 0 (linearisation, IDAS, plain Newmark).
+
+    Newmark with gamma = 1/2 turns an undamped mode of angular frequency w' into a discrete
+    oscillation of frequency W with ``cos(W dt) = 1 - (w' dt)^2 / (2 (1 + beta (w' dt)^2))``.
+    Asking W = w_n (x = w_n dt, s = sin^2(x / 2)) gives ``(w' dt)^2 = 4 s / (1 - 4 beta s)``,
+    so ``psi_n^2 = (w'/w_n)^2 = 4 s / (x^2 (1 - 4 beta s))`` (``tan^2(x/2) / (x/2)^2`` for
+    beta = 1/4): the period error is gone. For a forced mode (the trapezoidal rule is the
+    bilinear map s -> (2/dt)(z - 1)/(z + 1), jW -> j (2/dt) tan(W dt / 2)) the stiffness
+    ``psi_n^2 k_n`` with the damping ``psi_n c_n`` makes the discrete acceleration response
+    ``a / F`` exact at the mode's resonance, in magnitude and phase (docs/model.md s.4).
+    Modes with ``w_n dt >= 2.5`` (near the step's Nyquist frequency, unresolved anyway)
+    and steps with ``w_n dt < 1e-6`` keep ``(1, 1)``. ``p``: the run-time input vector.
+    """
+    ri = RunInputs.of(p)
+    beta = model.params.simulation.newmark_beta
+    x = ca.DM(model.omega_modes) * ri.dt_s
+    sn = ca.sin(x / 2) ** 2
+    psi2 = 4 * sn / (x ** 2 * (1 - 4 * beta * sn))
+    ok = ca.logic_and(ca.logic_and(x > 1e-6, x < 2.5), ri.period_match != 0)
+    psi2 = ca.if_else(ok, psi2, 1.0)
+    return psi2, ca.sqrt(psi2)
+
+
+def period_match_handover(model, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(psi_n^2, psi_n)`` of :func:`period_match_factors` as numbers for a Newmark run at
+    ``dt`` s with ``simulation.girder_period_match`` on, else None. A pre-warped mode's
+    discrete state is ``(q / psi^2, v / psi)`` of the physical one at its resonance (and
+    ``q / psi^2`` statically), so a span handed to the closed-form free vibration (true
+    stiffness) starts from ``(psi^2 q, psi v)``."""
+    if not model.params.simulation.girder_period_match or not len(model.omega_modes):
+        return None
+    kf, cf = period_match_factors(model, RunInputs(dt_s=float(dt), period_match=1.0).vector())
+    return np.asarray(kf, float).ravel(), np.asarray(cf, float).ravel()
+
+
 def girder_function(model, n_spans: int, n_loads: int | None = None) -> ca.Function:
     """Modal girder equations (eqs 10-12) of ``n_spans`` spans under ``n_loads`` point
     loads (default: the K magnets).
@@ -236,8 +274,9 @@ def girder_function(model, n_spans: int, n_loads: int | None = None) -> ca.Funct
     G = ca.SX.sym("G", K)
     Phi, dPhi = ca.SX.sym("Phi", K, ng), ca.SX.sym("dPhi", K, ng)
     p = ca.SX.sym("p", N_INPUTS)
-    kn = ca.DM(np.tile(model.modal_stiffness, n_spans))
-    cn = ca.DM(np.tile(model.modal_damping, n_spans))
+    kf, cf = period_match_factors(model, p)
+    kn = ca.DM(np.tile(model.modal_stiffness, n_spans)) * ca.repmat(kf, n_spans, 1)
+    cn = ca.DM(np.tile(model.modal_damping, n_spans)) * ca.repmat(cf, n_spans, 1)
     Fg = Phi.T @ G - cn * vg - kn * qg
     w = Phi @ qg
     wdot = Phi @ vg + RunInputs.of(p).speed_m_s * (dPhi @ qg)

@@ -51,18 +51,20 @@ BODY_PERIOD_ERROR = 0.2
 
 @dataclass(frozen=True)
 class StepAdvice:
-    """The largest step that resolves the run's figures, s (``inf``: nothing to resolve),
-    and what sets it (one clause, e.g. "the girder midspan a_max (mode 3 at 58.3 Hz)")."""
+    """The largest step that resolves the run's figures within ``accuracy``, s (``inf``:
+    nothing to resolve), and what sets it (one clause, e.g. "the girder midspan a_max (mode
+    3 at 58.3 Hz)")."""
 
     dt_max_s: float
     reason: str
+    accuracy: float = ACCURACY
 
     def warning(self, dt: float) -> str | None:
         """The warning for a run at ``dt`` s, or None when ``dt`` is fine."""
         if not dt > self.dt_max_s:
             return None
         return (f"dt = {dt:g} s is above the {self.dt_max_s:.2g} s needed for {self.reason}; "
-                f"expect errors above {ACCURACY:.0%} (docs/model.md, 'Time step')")
+                f"expect errors above {self.accuracy:.0%} (docs/model.md, 'Time step')")
 
 
 def period_error_coefficient(beta: float) -> float:
@@ -72,29 +74,35 @@ def period_error_coefficient(beta: float) -> float:
     return max(abs(beta / 2.0 - 1.0 / 24.0), 1.0 / 48.0)
 
 
-def step_advice(model, speed_kmh: float, *, integrator: str = "newmark") -> StepAdvice:
+def step_advice(model, speed_kmh: float, *, integrator: str = "newmark",
+                accuracy: float = ACCURACY) -> StepAdvice:
     """The largest time step (s) that resolves the girder a_max and the car body's a_v,max of
-    a run of ``model`` at ``speed_kmh`` (km/h) within :data:`ACCURACY`, and the reason.
+    a run of ``model`` at ``speed_kmh`` (km/h) within ``accuracy`` (a fraction, default
+    :data:`ACCURACY`), and the reason.
 
-    ``integrator``: "newmark" (period error, module docstring) or "idas" (the step is only
-    the output interval: peak sampling)."""
+    ``integrator``: "newmark" (period error, module docstring; with
+    ``simulation.girder_period_match`` the girder modes have none left and the bound is the
+    sampling of the girder's peak, as for IDAS) or "idas" (the step is only the output
+    interval: peak sampling). The period-error bounds scale with ``accuracy`` as calibrated
+    at 5 % (:data:`GIRDER_PERIOD_ERROR`, :data:`BODY_PERIOD_ERROR` times accuracy / 5 %)."""
     P = model.params
     v = abs(float(speed_kmh)) / 3.6
     idas = integrator == "idas"
-    if idas:
-        coef, eps_g, eps_b = 1.0, 8.0 * ACCURACY, 0.0
-        girder, body = "sampling the girder midspan a_max", ""
-    else:
-        coef = period_error_coefficient(P.simulation.newmark_beta)
-        eps_g, eps_b = GIRDER_PERIOD_ERROR, BODY_PERIOD_ERROR
-        girder, body = "the girder midspan a_max", "the car body's a_v,max"
+    matched = not idas and bool(P.simulation.girder_period_match)
+    scale = accuracy / ACCURACY
+    coef = 1.0 if idas else period_error_coefficient(P.simulation.newmark_beta)
+    eps_g, eps_b = GIRDER_PERIOD_ERROR * scale, BODY_PERIOD_ERROR * scale
+    girder = ("sampling the girder midspan a_max" if idas or matched
+              else "the girder midspan a_max")
     limits = []
     modal = P.guideway.model == "modal"
     if modal and len(model.omega_modes):
         n = int(max(range(len(model.omega_modes)), key=lambda i: model.omega_modes[i]))
         w = float(model.omega_modes[n])
-        limits.append((math.sqrt(eps_g / coef) / w,
-                       f"{girder} (mode {n + 1} at {w / (2 * math.pi):.3g} Hz)"))
+        # sampling a peak of frequency w every dt misses at most 1 - cos(w dt / 2) of it
+        dt_g = (2.0 * math.acos(1.0 - min(accuracy, 1.0)) / w if idas or matched
+                else math.sqrt(eps_g / coef) / w)
+        limits.append((dt_g, f"{girder} (mode {n + 1} at {w / (2 * math.pi):.3g} Hz)"))
     forcing = []
     if modal:
         forcing.append((v / P.vehicle.magnet_spacing_m, "magnets passing at v/d"))
@@ -103,7 +111,8 @@ def step_advice(model, speed_kmh: float, *, integrator: str = "newmark") -> Step
     if not idas and forcing and max(f for f, _ in forcing) > 0:
         f, name = max(forcing)
         limits.append((math.sqrt(eps_b / coef) / (2 * math.pi * f),
-                       f"{body} ({name}, {f:.3g} Hz at {speed_kmh:g} km/h)"))
+                       f"the car body's a_v,max ({name}, {f:.3g} Hz at {speed_kmh:g} km/h)"))
     if not limits:
-        return StepAdvice(math.inf, "nothing (rigid guideway, smooth rail or standstill)")
-    return StepAdvice(*min(limits))
+        return StepAdvice(math.inf, "nothing (rigid guideway, smooth rail or standstill)",
+                          accuracy)
+    return StepAdvice(*min(limits), accuracy)

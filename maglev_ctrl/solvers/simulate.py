@@ -37,6 +37,7 @@ from ..errors import MaglevError, RunInterrupted
 from ..files import json_clean
 from ..physics.comfort import ride_comfort
 from ..physics.model import Model, VEHICLE_DOFS
+from ..physics.plant import period_match_handover
 from .budget import check_run
 from .failure import InterruptWatch, first_failure, interrupted_error, stopped_label
 from .newmark import newmark_for
@@ -164,6 +165,8 @@ def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None 
         raise MaglevError(f"integrator = {integrator!r}: choose 'newmark' or 'idas'",
                           argument="integrator")
     p = model.run_inputs(speed_kmh, aero, dt, gains)
+    if integrator == "newmark" and P.simulation.girder_period_match:
+        p = p.replace(period_match=1.0)          # girder modes pre-warped (docs/model.md s.4)
     route = Route(model, p.speed_m_s, p.dt_s)
     t_wall = _time.perf_counter()
     warning = step_advice(model, p.speed_kmh, integrator=integrator).warning(p.dt_s)
@@ -332,10 +335,13 @@ def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
             if 0 <= j < N:
                 for c, base in enumerate((0, n2, 2 * n2)):
                     qg_all[c, j, :, sl] = Xs[base + 4 + iw * nm:base + 4 + (iw + 1) * nm]
+    handover = period_match_handover(model, route.dt)
     if model.params.guideway.model == "modal":
         for (j, t_rel, qg, vg) in released:
             if not 0 <= j < N:
                 continue
+            if handover is not None:             # pre-warped state -> physical (plant.py)
+                qg, vg = qg * handover[0], vg * handover[1]
             k_rel = int(round(t_rel / route.dt))
             tau = (time[k_rel:] - t_rel)[:, None]
             qf, vf, af = free_vibration(qg, vg, tau, model.modal_mass, model.modal_damping,
@@ -344,7 +350,7 @@ def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
                 qf.T, vf.T, af.T
     return dict(time=time, qv=Xall[:4], vv=Xall[n2:n2 + 4], av=Xall[2 * n2:2 * n2 + 4],
                 y=Xall[3 * n2:3 * n2 + n1], girder=qg_all, out=out_all, diag=diag_all,
-                error=failure)
+                error=failure, handover=handover, released_spans={r[0] for r in released})
 
 
 def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
@@ -473,6 +479,9 @@ def _departure(model: Model, traj: dict, ds: xr.Dataset, dt: float, completed: b
     modes = np.max(np.abs(ga * np.rint(_midspan_shapes(ga.shape[0]))[:, None]), axis=1)
     if completed and model.params.guideway.model == "modal":
         q_end, v_end = traj["girder"][0][-1][:, -1], traj["girder"][1][-1][:, -1]
+        handover, last = traj.get("handover"), model.params.guideway.n_spans - 1
+        if handover is not None and last not in traj.get("released_spans", ()):
+            q_end, v_end = q_end * handover[0], v_end * handover[1]
         tail, tau, modes = _free_tail(model, q_end, v_end, dt, best, modes)
         if tail > best:
             best, t_best = tail, float(time[-1]) + tau

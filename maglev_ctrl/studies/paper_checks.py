@@ -31,7 +31,8 @@ import numpy as np
 from ..errors import MaglevError
 from .paper_verdicts import figure_label, status_names
 
-__all__ = ["STEP_TOLERANCE", "STEP_QUANTITIES", "sweep_failures", "confirm_contacts",
+__all__ = ["STEP_TOLERANCE", "STEP_QUANTITIES", "STUDY_ACCURACY", "converged_step",
+           "sweep_failures", "confirm_contacts",
            "step_size_check", "ratio_rows", "fallback_speeds", "step_errors", "step_flag"]
 
 #: relative error at dt above which a figure (Figs. 6-7, the aero ratio) needs a finer step
@@ -295,6 +296,31 @@ def _needed(dt: float, q: dict, tol: float) -> float:
         if q["error"][f"dt/{d}"] <= tol:
             return dt / d
     return dt / 4 * math.sqrt(tol / q["error"]["dt/4"])
+
+
+#: what the study's default step keeps every figure within (issue 12: 1 % of converged)
+STUDY_ACCURACY = 0.01
+
+
+def converged_step(params, speeds_kmh=(100.0, 300.0, 500.0, 700.0),
+                   accuracy: float = STUDY_ACCURACY) -> tuple[float, str]:
+    """The study's default time step (s) and what sets it: the largest "nice" step
+    (:func:`nice_step`) not above :func:`~maglev_ctrl.solvers.resolution.step_advice` at
+    ``accuracy`` at any of ``speeds_kmh`` (km/h); ``params.simulation.dt_s`` itself when
+    it is that fine already. Paper preset with the girder modes
+    pre-warped (``simulation.girder_period_match``): 0.5 ms, set by the car body's
+    shortest rail wavelength at 700 km/h (0.57 ms; the girder's peak sampling needs
+    0.77 ms); plain Newmark: 0.1 ms (mode 3's period error, 0.19 ms)."""
+    from ..physics.model import Model
+    from ..solvers.resolution import step_advice
+
+    model = Model(params)
+    advice = min((step_advice(model, v, accuracy=accuracy) for v in speeds_kmh),
+                 key=lambda a: a.dt_max_s)
+    dt = params.simulation.dt_s
+    if not math.isfinite(advice.dt_max_s) or dt <= advice.dt_max_s:
+        return dt, "the parameters' own step (fine enough)"
+    return nice_step(advice.dt_max_s), advice.reason
 
 
 def nice_step(x: float) -> float:
