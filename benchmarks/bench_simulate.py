@@ -16,6 +16,7 @@ asserted (timings do not belong in tests).
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import casadi as ca
@@ -27,6 +28,7 @@ from maglev_ctrl.solvers.newmark import newmark_for
 from maglev_ctrl.solvers.reference import (reference_initial_state, reference_ode,
                                            reference_state_scale)
 from maglev_ctrl.solvers.route import Route
+from maglev_ctrl.solvers.simulate import _forcing_vector
 
 
 def metrics_from_states(model, route, p, sol_t, sol_x):
@@ -39,6 +41,17 @@ def metrics_from_states(model, route, p, sol_t, sol_x):
     mid = np.sin(np.arange(1, nm + 1) * np.pi / 2)
     a_mid = mid @ acc[4 + (N - 1) * nm:4 + N * nm]
     return float(np.max(np.abs(a_body))), float(np.max(np.abs(a_mid)))
+
+
+def _best(fun, reps=7):
+    """Best wall time of ``reps`` calls of ``fun()`` after one warm-up, s."""
+    fun()
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fun()
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def run_radau(model, speed_kmh, dt, rtol):
@@ -83,24 +96,24 @@ def main():
     # the pure stepping cost: the accumulated step Function alone, on one core
     pi = model.run_inputs(args.speed, aero_on=True, dt=args.dt)
     p = pi.vector()
-    F = nw.accumulated(1024)
     route = Route(model, pi.speed_m_s, pi.dt_s)
-    fr = route.forcing(np.arange(1, 1025) * pi.dt_s + 1.0, np.zeros(1024, int), model.layout.n_window)
-    f = np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(1024, -1),
-                        fr["dPhi"].transpose(0, 2, 1).reshape(1024, -1), fr["r"], fr["rdot"]], 1).T
+    tt = np.arange(1, 1025) * pi.dt_s + 1.0
+    f = _forcing_vector(route, tt, 0, model.layout.n_window)
     eq = model.equilibrium(pi)
     X0 = np.zeros(nw.nX)
     X0[:4] = eq.qv
     X0[3 * nw.n2:3 * nw.n2 + nw.n1] = eq.y
-    F(X0, f, p)
-    t1 = time.perf_counter()
-    for _ in range(5):
-        F(X0, f, p)
-    per_step = (time.perf_counter() - t1) / (5 * 1024)
+    per_step = _best(lambda: nw.run_steps(X0, f, p)) / 1024
+    forcing = _best(lambda: _forcing_vector(route, tt, 0, model.layout.n_window)) / 1024
+    all_in = warm.wall_time_s / steps
     print(f"Newmark at {args.speed:g} km/h, dt {args.dt * 1e3:g} ms: {steps} steps, "
-          f"cold {cold.wall_time_s:.3f} s, warm {warm.wall_time_s:.3f} s "
-          f"({warm.wall_time_s / steps * 1e6:.1f} us/step all-in; step Function alone "
-          f"{per_step * 1e6:.1f} us/step, Newton iterations <= {warm.newton_iterations_max})")
+          f"cold {cold.wall_time_s:.3f} s, warm {warm.wall_time_s:.3f} s, Newton iterations "
+          f"<= {warm.newton_iterations_max}")
+    print(f"  step Function alone {per_step * 1e6:.1f} us/step (this morning 22.3, target 10); "
+          f"all-in {all_in * 1e6:.1f} us/step (this morning 44.2), all-in / step "
+          f"{all_in / per_step:.2f} (target 1.3)")
+    print(f"  all-in split: step {per_step * 1e6:.1f} + forcing {forcing * 1e6:.1f} + checks, "
+          f"histories, summary {(all_in - per_step - forcing) * 1e6:.1f} us/step")
 
     t1 = time.perf_counter()
     # the truth is sampled 4x finer than dt so that its maxima do not miss peaks
@@ -137,7 +150,8 @@ def main():
             if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
                 rows.append((f"solve_ivp Radau rtol {rtol:g}", r["wall"], e))
                 break
-    print("\nat equal or better accuracy than Newmark at dt = {:g} ms:".format(args.dt * 1e3))
+    print("\nat equal or better accuracy than Newmark at dt = {:g} ms (this morning: Radau 53x, "
+          "IDAS 10x, targets 100x and 20x):".format(args.dt * 1e3))
     print(f"{'integrator':32s} {'wall s':>8s} {'x Newmark':>10s} {'err a_v':>8s} {'err a_mid':>9s}")
     for name, wall, e in rows:
         print(f"{name:32s} {wall:8.3f} {wall / warm.wall_time_s:10.1f} {e[0]:8.3%} {e[1]:9.3%}")

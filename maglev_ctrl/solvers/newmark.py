@@ -96,45 +96,149 @@ class NewmarkIntegrator:
         jfun = ca.Function("collocation_jacobian", [w, X, f, p], [ca.jacobian(res, w)])
         wM, rM, nM = ca.MX.sym("w", nres), ca.MX.sym("r_in", nres), ca.MX.sym("n_in")
         XM, fM, pM = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf), ca.MX.sym("p", N_INPUTS)
-        if self.linear_solver == "symbolic":
+        cM = ca.MX.sym("c", self._constants.size1_out(0))
+        linear = self._linear
+        if linear:
+            w_new = wM - self._schur_solve(syms, res, linear, (wM, rM, XM, fM, pM, cM))
+        elif self.linear_solver == "symbolic":
             r_in = ca.SX.sym("r_in", nres)
             w_upd = ca.Function("w_upd", [w, X, f, p, r_in], [w - ca.solve(ca.jacobian(res, w), r_in)])
             w_new = w_upd(wM, XM, fM, pM, rM)
         else:
             w_new = wM - ca.solve(jfun(wM, XM, fM, pM), rM, self.linear_solver)
         r_new, n_new = rfun(w_new, XM, fM, pM)
-        update = ca.Function("newton_update", [wM, rM, nM, XM, fM, pM], [w_new, r_new, n_new])
-        keep = ca.Function("newton_keep", [wM, rM, nM, XM, fM, pM], [wM, rM, nM])
+        update = ca.Function("newton_update", [wM, rM, nM, XM, fM, pM, cM], [w_new, r_new, n_new])
+        keep = ca.Function("newton_keep", [wM, rM, nM, XM, fM, pM, cM], [wM, rM, nM])
         return ca.Function.conditional("newton_iteration", [keep], update)
+
+    def linear_rows(self, syms, res) -> list[int]:
+        """The first-order unknowns that enter every residual row linearly with coefficients
+        that depend on ``p`` only (their Jacobian columns do not depend on the unknowns, the
+        state or the forcing): with the ideal amplifier the controller's integrals and the
+        Pade delay states. A finite voltage limit saturates the delayed command: then the
+        integrals and the delay states that feed the voltage vary with the state and stay
+        in Newton (only the delay states that do not feed it directly leave).
+        Found from the residual itself (CasADi's dependency test), no equation restated."""
+        w, X, f, _ = syms
+        J = ca.jacobian(res, w)
+        varying = ca.vertcat(w, X, f)
+        return [i for i in range(self.n2, self.n2 + self.n1)
+                if not ca.depends_on(J[:, i], varying)]
+
+    def _schur_solve(self, syms, res, lin: list[int], mx) -> ca.MX:
+        """The Newton step ``J^-1 r`` by block elimination of the ``lin`` unknowns
+        (:meth:`linear_rows`): with ``J = [[A, B], [C, D]]`` (``D`` the ``lin`` block, a
+        function of ``p`` only), ``(A - B D^-1 C) dN = rN - B D^-1 rL`` by sparse QR and
+        ``dL = D^-1 (rL - C dN)``. The same step as the QR of the whole ``J`` up to
+        round-off (the iterates, and when Newton stops, do not change); the QR works on
+        the 18 x 18 reduced matrix instead of 50 x 50."""
+        w, X, f, p = syms
+        wM, rM, XM, fM, pM, cM = mx
+        nres = self.n2 + self.n1
+        non = [i for i in range(nres) if i not in set(lin)]
+        J = ca.jacobian(res, w)
+        T, Dinv = self._schur_constants(syms, res, lin)
+        nT = T.nnz()
+        T_s, Di_s = ca.SX(T.sparsity()), ca.SX(Dinv.sparsity())
+        c_s = ca.SX.sym("c", nT + Dinv.nnz())
+        if nT:                                        # (an uncoupled block: B = 0)
+            T_s.nz[:] = c_s[:nT]
+        Di_s.nz[:] = c_s[nT:]
+        C = J[lin, non]
+        S = J[non, non] - ca.mtimes(T_s, C)
+        reduce = ca.Function("newton_reduce", [w, X, f, p, c_s], [S, C])
+        dN_s, rL_s, C_s = ca.SX.sym("dN", len(non)), ca.SX.sym("rL", len(lin)), ca.SX.sym("C", C.sparsity())
+        rN_s = ca.SX.sym("rN", len(non))
+        rhs = ca.Function("newton_reduced_rhs", [rN_s, rL_s, c_s], [rN_s - ca.mtimes(T_s, rL_s)])
+        back = ca.Function("newton_back", [dN_s, rL_s, C_s, c_s],
+                           [ca.mtimes(Di_s, rL_s - ca.mtimes(C_s, dN_s))])
+        SM, CM = reduce(wM, XM, fM, pM, cM)
+        rN, rL = rM[non], rM[lin]
+        dN = ca.solve(SM, rhs(rN, rL, cM), "qr")
+        dL = back(dN, rL, CM, cM)
+        delta = ca.MX.zeros(nres)
+        delta[non] = dN
+        delta[lin] = dL
+        return delta
+
+    def _schur_constants(self, syms, res, lin):
+        """``B D^-1`` and ``D^-1`` of :meth:`_schur_solve` as SX of ``p`` alone (they depend
+        on the run's inputs only: computed once per run, :meth:`run_constants`)."""
+        w, X, f, p = syms
+        nres = self.n2 + self.n1
+        non = [i for i in range(nres) if i not in set(lin)]
+        J = ca.jacobian(res, w)
+        zero = [ca.SX.zeros(w.sparsity()), ca.SX.zeros(X.sparsity()), ca.SX.zeros(f.sparsity())]
+        D, B = ca.Function("newton_linear_blocks", [w, X, f, p], [J[lin, lin], J[non, lin]])(*zero, p)
+        Dinv = ca.solve(D, ca.SX.eye(len(lin)))
+        return ca.mtimes(B, Dinv), Dinv
+
+    @cached_property
+    def _structure(self):
+        """The collocation and the eliminated unknowns (:meth:`linear_rows`)."""
+        syms, res, rfun, post = self._collocation()
+        lin = self.linear_rows(syms, res) if self.linear_solver == "qr" else []
+        if lin:
+            T, Dinv = self._schur_constants(syms, res, lin)
+            consts = ca.vertcat(T.nz[:] if T.nnz() else ca.SX(0, 1), Dinv.nz[:])
+        else:
+            consts = ca.SX(0, 1)
+        cfun = ca.Function("newton_run_constants", [syms[3]], [ca.vertcat(consts)])
+        return syms, res, rfun, post, lin, cfun
+
+    @property
+    def _linear(self) -> list[int]:
+        return self._structure[4]
+
+    @property
+    def _constants(self) -> ca.Function:
+        return self._structure[5]
+
+    def run_constants(self, p) -> np.ndarray:
+        """``[p; c]``, the input of :attr:`step_core`: ``c`` the Newton step's constants of
+        the run (``B D^-1``, ``D^-1`` of :meth:`_schur_solve`; none without elimination)."""
+        p = np.asarray(p, float).ravel()
+        return np.concatenate([p, np.asarray(self._constants(p), float).ravel()])
 
     @cached_property
     def step(self) -> ca.Function:
+        """``newmark_step(X, f, p) -> (X1, diag, out)``: :attr:`step_core` with the run's
+        constants computed from ``p``."""
+        Xm, fm = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf)
+        pm = ca.MX.sym("p", N_INPUTS)
+        outs = self.step_core(Xm, fm, ca.vertcat(pm, self._constants(pm)))
+        return ca.Function("newmark_step", [Xm, fm, pm], outs, ["X", "f", "p"], ["X1", "diag", "out"])
+
+    @cached_property
+    def step_core(self) -> ca.Function:
         """``newmark_step(X, f, p) -> (X1, diag, out)``: predictor, then the Newton
         iterations unrolled (MX); once converged, the rest are skipped at no cost."""
         n2, n1 = self.n2, self.n1
-        syms, res, rfun, post = self._collocation()
+        syms, res, rfun, post = self._structure[:4]
         newton = self._newton_iteration(syms, res, rfun)
         Xm, fm = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf)
-        pm = ca.MX.sym("p", N_INPUTS)
+        pe = ca.MX.sym("pc", N_INPUTS + self._constants.size1_out(0))
+        pm, cm = pe[:N_INPUTS], pe[N_INPUTS:]
         wm = ca.vertcat(Xm[2 * n2:3 * n2], Xm[3 * n2 + n1:])      # predictor: a1 = a0, y'1 = y'0
         rm, norm = rfun(wm, Xm, fm, pm)
         count = 0
         tol = RunInputs.of(pm).tol
         for _ in range(self.max_iter):
             flag = norm > tol
-            wm, rm, norm = newton(flag, wm, rm, norm, Xm, fm, pm)
+            wm, rm, norm = newton(flag, wm, rm, norm, Xm, fm, pm, cm)
             count = count + flag
         X1, outm = post(wm, Xm, fm, pm)
-        return ca.Function("newmark_step", [Xm, fm, pm], [X1, ca.vertcat(count, norm), outm],
-                           ["X", "f", "p"], ["X1", "diag", "out"])
+        return ca.Function("newmark_step", [Xm, fm, pe], [X1, ca.vertcat(count, norm), outm],
+                           ["X", "f", "pc"], ["X1", "diag", "out"])
 
     @cached_property
     def step_fast(self) -> ca.Function:
-        """:attr:`step` compiled to machine code (CasADi C code generation + gcc -O2), or
-        :attr:`step` itself when compilation is off (``MAGLEV_CTRL_COMPILE=0``) or fails."""
+        """:attr:`step_core` compiled to machine code (CasADi C code generation + gcc -O2),
+        or :attr:`step_core` itself when compilation is off (``MAGLEV_CTRL_COMPILE=0``) or
+        fails; its third input is :meth:`run_constants` ``(p)``."""
         from .codegen import compiled
 
-        return compiled(self.step)
+        return compiled(self.step_core)
 
     def accumulated(self, n: int) -> ca.Function:
         """``n`` steps in one call (``mapaccum`` over :attr:`step_fast`), cached by ``n``."""
@@ -143,22 +247,36 @@ class NewmarkIntegrator:
         return self._accum[n]
 
     def run_steps(self, X0: np.ndarray, f: np.ndarray, p: np.ndarray):
-        """Advance ``f.shape[1]`` steps from ``X0``; calls power-of-two mapaccum chunks."""
+        """Advance ``f.shape[1]`` steps from ``X0``; calls power-of-two mapaccum chunks.
+
+        Returns ``(X history, diag, out)``, one column per step. The chunks read and write
+        numpy memory directly (``Function.buffer``): no conversion to and from CasADi
+        matrices, whose cost was as large as the step's own."""
+        f = np.asarray(f, float)
         n = f.shape[1]
-        Xs, diags, outs = [], [], []
-        X = X0
+        fT = np.ascontiguousarray(f.T)                  # column-major f: step j contiguous
+        pc = self.run_constants(p)
+        pT = np.tile(pc, (1 << max(n, 1).bit_length() - 1, 1))    # mapaccum maps p too
+        X = np.ascontiguousarray(np.asarray(X0, float).ravel())
+        # results, row = step (C order): their memory is CasADi's column-major layout
+        Xs, diag, out = np.empty((n, self.nX)), np.empty((n, 2)), np.empty((n, self.nout))
         start = 0
         for bit in reversed(range(max(n, 1).bit_length())):
             size = 1 << bit
             if n - start >= size:
-                Xo, d, o = self.accumulated(size)(X, f[:, start:start + size], p)
-                Xo, d, o = np.asarray(Xo), np.asarray(d), np.asarray(o)
-                Xs.append(Xo), diags.append(d), outs.append(o)
-                X = Xo[:, -1]
+                sl = slice(start, start + size)
+                buf, run = self.accumulated(size).buffer()
+                views = [X, fT[sl], pT[:size], Xs[sl], diag[sl], out[sl]]
+                for i, a in enumerate(views[:3]):
+                    buf.set_arg(i, memoryview(a))
+                for i, a in enumerate(views[3:]):
+                    buf.set_res(i, memoryview(a))
+                run()
+                if buf.ret() != 0:
+                    raise RuntimeError(f"newmark_{size}: evaluation failed ({buf.ret()})")
+                X = Xs[start + size - 1].copy()
                 start += size
-        if not Xs:
-            return np.zeros((self.nX, 0)), np.zeros((2, 0)), np.zeros((self.nout, 0))
-        return np.hstack(Xs), np.hstack(diags), np.hstack(outs)
+        return Xs.T, diag.T, out.T
 
 
 

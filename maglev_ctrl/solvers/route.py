@@ -15,7 +15,7 @@ import numpy as np
 
 from ..physics.model import Model
 
-__all__ = ["Route", "free_vibration"]
+__all__ = ["Route", "free_vibration", "mode_shapes_at"]
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,9 @@ class Route:
         x = self.magnet_positions(t)                                  # (K, T)
         spans = first_span[None, :] + np.arange(n_spans)[:, None]     # (S, T)
         xi = x[None, :, :] - spans[:, None, :] * L                    # (S, K, T)
-        phi, dphi = m.mode_shapes(xi.reshape(1, -1))       # evaluated column by column
-        phi = np.asarray(phi).reshape(nm, n_spans, K, len(t))
-        dphi = np.asarray(dphi).reshape(nm, n_spans, K, len(t))
+        phi, dphi = mode_shapes_at(m, xi.ravel())                     # (S K T, nm) each
+        phi = phi.T.reshape(nm, n_spans, K, len(t))
+        dphi = dphi.T.reshape(nm, n_spans, K, len(t))
         flexible = (spans >= 0) & (spans < g.n_spans) & (g.model == "modal")   # (S, T)
         phi = phi * flexible[None, :, None, :]
         dphi = dphi * flexible[None, :, None, :]
@@ -77,6 +77,40 @@ class Route:
         dPhi = np.transpose(dphi, (3, 2, 1, 0)).reshape(len(t), K, n_spans * nm)
         r, drdx = m.rail_irregularity_fast(x)
         return dict(Phi=Phi, dPhi=dPhi, r=r.T, rdot=(self.speed_m_s * drdx).T)
+
+
+#: points per call of the compiled, mapped mode shapes (:func:`mode_shapes_at`)
+SHAPE_BLOCK = 256
+
+
+def mode_shapes_at(model: Model, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``model.mode_shapes`` at the local coordinates ``xi`` (1-D, m): ``(phi, dphi_dx)``,
+    each of shape (len(xi), n_modes).
+
+    The model's Function mapped over :data:`SHAPE_BLOCK` points, compiled
+    (:func:`~maglev_ctrl.solvers.codegen.compiled`) and evaluated on numpy memory
+    (``Function.buffer``): the same numbers as calling ``model.mode_shapes`` on the row
+    ``xi``, without CasADi's conversion of large matrices (which cost as much as a step)."""
+    from .codegen import compiled
+
+    fun = model.cached("mode_shapes_block",
+                       lambda: compiled(model.mode_shapes.map(SHAPE_BLOCK)))
+    nm = model.mode_shapes.size1_out(0)
+    n = len(xi)
+    blocks = -(-n // SHAPE_BLOCK)
+    pad = np.zeros(blocks * SHAPE_BLOCK)
+    pad[:n] = xi
+    phi, dphi = np.empty((blocks * SHAPE_BLOCK, nm)), np.empty((blocks * SHAPE_BLOCK, nm))
+    for b in range(blocks):
+        sl = slice(b * SHAPE_BLOCK, (b + 1) * SHAPE_BLOCK)
+        buf, run = fun.buffer()
+        buf.set_arg(0, memoryview(pad[sl]))
+        buf.set_res(0, memoryview(phi[sl]))
+        buf.set_res(1, memoryview(dphi[sl]))
+        run()
+        if buf.ret() != 0:
+            raise RuntimeError(f"mode_shapes: evaluation failed ({buf.ret()})")
+    return phi[:n], dphi[:n]
 
 
 def free_vibration(q0, v0, tau, m, c, k):

@@ -1,0 +1,78 @@
+"""The fast Newmark step (Schur elimination of the linear first-order unknowns, buffers)
+computes the step of the full 50 x 50 Newton system, finite voltage limit included."""
+
+import numpy as np
+import pytest
+
+from maglev_ctrl.physics.model import Model
+from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.solvers.newmark import NewmarkIntegrator
+from maglev_ctrl.solvers.route import Route, mode_shapes_at
+from maglev_ctrl.solvers.simulate import _forcing_vector
+
+
+class FullSystem(NewmarkIntegrator):
+    """The same collocation, Newton on the whole Jacobian (nothing eliminated)."""
+
+    def linear_rows(self, syms, res):
+        return []
+
+
+def _pair(params, speed, n=400):
+    m = Model(params)
+    fast = NewmarkIntegrator.for_model(m)
+    sim = params.simulation
+    full = FullSystem(fast.rhs, fast.mass, fast.scales, sim.newmark_beta, sim.newmark_gamma,
+                      sim.max_newton_iter)
+    p = m.run_inputs(speed, aero_on=True)
+    route = Route(m, p.speed_m_s, p.dt_s)
+    eq = m.equilibrium(p)
+    X0 = np.zeros(fast.nX)
+    X0[:4] = eq.qv
+    X0[3 * fast.n2:3 * fast.n2 + fast.n1] = eq.y
+    t = np.arange(1, route.n_steps + 1) * p.dt_s
+    tt = t[route.rear_span(t) == 0][:n]        # the rear magnet on span 1: both spans loaded
+    f = _forcing_vector(route, tt, 0, m.layout.n_window)
+    assert np.abs(f[:2 * m.layout.n_magnets * m.layout.n_girder]).max() > 0.5
+    return m, fast, full, X0, f, p.vector()
+
+
+@pytest.mark.parametrize("vmax", [np.inf, 440.0])
+def test_fast_step_equals_full_newton_system(vmax):
+    pr = paper().replace(**{"guideway.n_spans": 2, "magnet.voltage_limit_V": vmax})
+    m, fast, full, X0, f, p = _pair(pr, 700.0)
+    (w, X, ff, pp), res, _, _ = fast._collocation()
+    lin = fast.linear_rows((w, X, ff, pp), res)
+    K = m.layout.n_magnets
+    if np.isinf(vmax):      # the integrals and the delay states leave the Newton system
+        assert lin == list(range(fast.n2 + K, fast.n2 + fast.n1))
+    else:                   # saturation: the integrals and the states feeding V stay in Newton
+        assert lin and min(lin) >= fast.n2 + 2 * K and len(lin) < fast.n1 - 2 * K
+    a, b = fast.run_steps(X0, f, p), full.run_steps(X0, f, p)
+    assert np.all(a[1][0] >= 1)                          # Newton worked in every step
+    np.testing.assert_array_equal(a[1][0], b[1][0])      # the same iterations
+    for u, v in ((a[0], b[0]), (a[2], b[2])):      # states; G, h, V, i: to round-off
+        row = np.max(np.abs(v), axis=1, keepdims=True)   # relative to each row's magnitude
+        assert np.all(np.abs(u - v) <= 1e-9 * row + 1e-20)
+    if not np.isinf(vmax):
+        assert np.max(np.abs(a[2][2 * K:3 * K])) == pytest.approx(vmax)   # it saturated
+
+
+def test_step_function_with_run_constants_equals_core():
+    """``step(X, f, p)`` (constants from p inside) equals the core on ``run_constants(p)``."""
+    pr = paper().replace(**{"guideway.n_spans": 2})
+    m, fast, _, X0, f, p = _pair(pr, 300.0, n=4)
+    one = [np.asarray(v) for v in fast.step(X0, f[:, 0], p)]
+    core = [np.asarray(v) for v in fast.step_core(X0, f[:, 0], fast.run_constants(p))]
+    for u, v in zip(one, core):
+        np.testing.assert_array_equal(u, v)
+
+
+def test_mode_shapes_at_equals_model_function():
+    """The compiled block evaluation equals ``model.mode_shapes`` (blocks and padding)."""
+    m = Model(paper())
+    xi = np.linspace(-3.0, m.params.guideway.span_length_m + 3.0, 1000)
+    phi, dphi = mode_shapes_at(m, xi)
+    ref_phi, ref_dphi = m.mode_shapes(xi[None, :])
+    np.testing.assert_allclose(phi, np.asarray(ref_phi).T, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(dphi, np.asarray(ref_dphi).T, rtol=1e-14, atol=1e-15)
