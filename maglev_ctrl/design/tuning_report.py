@@ -7,6 +7,7 @@ nothing half-written); :func:`report_markdown` is the sheet's text.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ import numpy as np
 from ..files import atomic_folder, json_clean
 from ..render import closing_sections, fmt, md_table, pyplot, save_figure
 from .crossings import RULES
+from .loop_plots import LoopView, bode_figure, nyquist_figure
 from .tuning import Tuning
 
 __all__ = ["write", "report_markdown", "over_girder_table", "modal_convergence_table"]
@@ -23,101 +25,163 @@ def _figures(t: Tuning, folder: Path) -> list[str]:
     """Every figure of the sheet that the tuning has data for; returns the file names."""
     names = [_root_locus(t, folder)]
     if t.margins is not None:
-        names += [_bode(t.margins, folder), _nyquist(t.margins, folder)]
+        names += [_bode(t, folder), _nyquist(t, folder)]
         if t.responses:
-            names.append(_responses(t.responses, folder))
+            names.append(_responses(t, folder))
         if t.nonlinear:
             names.append(_nonlinear_trace(t.nonlinear, folder))
     return names
 
 
+#: marker, colour and legend text of a crossing of each kind (root locus)
+_KIND_STYLE = {
+    "stabilising": ("<", "tab:green", "stabilising crossing: poles enter the left half-plane "
+                    "as Kp grows"),
+    "destabilising": (">", "tab:red", "destabilising crossing: poles enter the right "
+                      "half-plane as Kp grows"),
+}
+
+
 def _root_locus(t: Tuning, folder: Path) -> str:
-    """Closed-loop eigenvalues over the P sweep, crossings marked."""
+    """Closed-loop eigenvalues over the P sweep (colour: log10 Kp; Im on a symmetric-log
+    axis so that crossings from 1 to 10^4 rad/s are apart), each crossing marked by kind
+    and numbered, the numbers explained in a table beside the plot."""
     up = t.ultimate
-    fig, ax = pyplot().subplots(figsize=(7, 5))
+    fig = pyplot().figure(figsize=(11, 6))
+    ax = fig.add_axes([0.08, 0.1, 0.5, 0.82])
     ks = up.sweep["gains"]
     sel = np.linspace(0, len(ks) - 1, min(len(ks), 600)).astype(int)
     pts = np.concatenate([up.sweep["eigenvalues"][i] for i in sel])
     kk = np.concatenate([np.full(len(up.sweep["eigenvalues"][i]), ks[i]) for i in sel])
     sc = ax.scatter(pts.real, pts.imag, c=np.log10(kk), s=2, cmap="viridis")
-    for c in up.crossings:
-        ax.plot([0, 0], [c.omega, -c.omega], "rx", ms=9)
-        ax.annotate(f"{c.gain:.3g} ({c.kind[:5]}.)", (0, c.omega), fontsize=7,
-                    xytext=(5, 5), textcoords="offset points")
+    seen, rows, prev, j = set(), [], None, 0
+    for n, c in enumerate(up.crossings, 1):
+        mk, col, text = _KIND_STYLE[c.kind]
+        ax.plot([0, 0], [c.omega, -c.omega], mk, color=col, ms=9, mec="k", mew=0.5,
+                label=text if c.kind not in seen else None, zorder=4)
+        seen.add(c.kind)
+        # labels of crossings at nearly one frequency side by side, not on top of each other
+        j = j + 1 if prev is not None and abs(math.log1p(c.omega) - math.log1p(prev)) < 0.15 else 0
+        prev = c.omega
+        ax.annotate(f"{n}", (0, c.omega), xytext=(10 + 14 * j, -3), textcoords="offset points",
+                    fontsize=8, color=col, fontweight="bold")
+        rows.append(f"{n:>2}  {c.gain:10.4g}  {c.omega:9.4g}  {c.kind[:5]:<5}  "
+                    f"{c.n_before:>2} -> {c.n_after:<2}")
+    if up.applicable:
+        ax.plot([], [], " ", label=f"design window Kp in ({up.window[0]:.4g}, {up.window[1]:.4g}); "
+                f"K_cr = {up.K_cr:.4g} V m/A, w_cr = {up.omega_cr:.4g} rad/s")
     ax.axvline(0, color="k", lw=0.5)
     ax.set_xlim(-60, 30)
-    ax.set_ylim(-1200, 1200)
+    top = max([1200.0] + [1.3 * c.omega for c in up.crossings])
+    ax.set_yscale("symlog", linthresh=10.0)
+    ax.set_ylim(-top, top)
     ax.set_xlabel("Re s (1/s)")
-    ax.set_ylabel("Im s (rad/s)")
-    ax.set_title("Closed-loop eigenvalues over the Kp sweep (x: axis crossings)")
-    fig.colorbar(sc, label="log10 Kp (V m/A)")
-    fig.tight_layout()
+    ax.set_ylabel("Im s (rad/s, symmetric log beyond 10)")
+    ax.set_title("Closed-loop eigenvalues over the Kp sweep (Ki = Kd = 0)", fontsize=10)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.colorbar(sc, ax=ax, label="log10 Kp (V m/A)", pad=0.02)
+    head = " #  Kp (V m/A)  w (rad/s)  kind   unstable"
+    fig.text(0.7, 0.92, "Imaginary-axis crossings\n\n" + "\n".join([head, *rows]),
+             family="monospace", fontsize=8, va="top")
+    tuned = (f"{t.rule}: Kp = {t.gains['kp']:.4g} V m/A (Ki = {t.gains['ki']:.4g})\n"
+             if t.gains else "no gains: Ziegler-Nichols does not apply\n")
+    fig.text(0.7, 0.1, tuned + "stabi = stabilising, desta = destabilising;\nunstable: "
+             "closed-loop eigenvalues with Re > 0\nbefore -> after the crossing", fontsize=7,
+             va="bottom")
     return save_figure(fig, folder, "root_locus.png")
 
 
-def _bode(m, folder: Path) -> str:
-    """Bode of the characteristic loci of L = -C P."""
-    fig, (a1, a2) = pyplot().subplots(2, 1, sharex=True, figsize=(7, 6))
-    mag = np.sort(np.abs(m.loci), axis=1)
-    a1.loglog(m.omega / (2 * np.pi), mag, lw=0.8)
-    a1.axhline(1, color="k", lw=0.5)
-    a1.set_ylabel("|l_i(jw)|")
-    ph = np.degrees(np.angle(m.loci))
-    a2.semilogx(m.omega / (2 * np.pi), ph, ".", ms=1)
-    a2.axhline(-180, color="r", lw=0.5)
-    a2.axhline(180, color="r", lw=0.5)
-    a2.set_ylabel("arg l_i (deg)")
-    a2.set_xlabel("frequency (Hz)")
-    a1.set_title("Bode: characteristic loci of the return ratio L = -C P (tuned gains)")
-    fig.tight_layout()
+def _view(t: Tuning) -> LoopView:
+    """The tuned loop's characteristic loci and margins as the loop figures draw them: the
+    open-loop poles of L = -C P in the right half-plane are the plant's, its poles at
+    s = 0 the controller's integrators (and any of the plant's)."""
+    m, K = t.margins, t.plant.K
+    ol = np.linalg.eigvals(t.plant.A)
+    at0 = int(np.sum(np.abs(ol) < 1e-9))
+    n_int = sum(1 for g in t.loop.channel_gains(K, t.gains["kp"], t.gains["ki"], t.gains["kd"])
+                if g[1] != 0.0)
+    return LoopView(m.omega, m.loci, m.gm_lower, m.gm_upper, m.pm_deg, m.delay_margin_s,
+                    m.crossover_rad_s, int(np.sum((ol.real > 1e-9) & (np.abs(ol) >= 1e-9))),
+                    n_int + at0)
+
+
+def _bode(t: Tuning, folder: Path) -> str:
+    """Bode of the characteristic loci of L = -C P with the margins marked (loop_plots)."""
+    fig = bode_figure(_view(t), f"Bode: characteristic loci of the return ratio L = -C P, "
+                                f"{t.rule} gains, {t.plant.speed_kmh:g} km/h, {t.plant.at}")
     return save_figure(fig, folder, "bode.png")
 
 
-def _nyquist(m, folder: Path) -> str:
-    """Nyquist of the characteristic loci with the critical point."""
-    fig, ax = pyplot().subplots(figsize=(6, 6))
-    for j in range(m.loci.shape[1]):
-        lj = m.loci[:, j]
-        ax.plot(lj.real, lj.imag, ".", ms=1)
-    ax.plot([-1], [0], "r+", ms=14, mew=2, label="critical point -1")
-    th = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(np.cos(th), np.sin(th), "k:", lw=0.5)
-    ax.set_xlim(-4, 2)
-    ax.set_ylim(-3, 3)
-    ax.set_aspect("equal")
-    ax.set_xlabel("Re L")
-    ax.set_ylabel("Im L")
-    ax.legend()
-    ax.set_title("Nyquist: characteristic loci of L(jw), w > 0")
-    fig.tight_layout()
+def _nyquist(t: Tuning, folder: Path) -> str:
+    """Nyquist of the characteristic loci: encirclements of -1 and the margins (loop_plots)."""
+    fig = nyquist_figure(_view(t), f"Nyquist: characteristic loci of L = -C P, {t.rule} "
+                                   f"gains, {t.plant.speed_kmh:g} km/h, {t.plant.at}")
     return save_figure(fig, folder, "nyquist.png")
 
 
-def _responses(responses: dict, folder: Path) -> str:
-    """Linear step and disturbance responses of the mean gap."""
-    fig, axs = pyplot().subplots(1, 2, figsize=(10, 4))
-    for ax, (key, title) in zip(axs, (("reference", "1 % step of the flux reference"),
-                                      ("disturbance", "step force 5 % of the weight on the frame"))):
-        tt, yy = responses[key]
-        ax.plot(tt, yy * 1e3)
+def _responses(t: Tuning, folder: Path) -> str:
+    """Linear step and disturbance responses of the mean gap, the step's direction and
+    sign convention stated, the steady offset annotated with its value and its cause (the
+    flux PI integrates the flux error, the gap enters through the proportional g_h only)."""
+    pl = t.plant
+    g0 = float(np.mean(pl.trim.y[:pl.K]))
+    cases = (("reference", "flux reference +1 % (step up: more force, the frame rises)",
+              0.01, "0.01 gamma0 / g_h"),
+             ("disturbance", "force +5 % of the weight, upward, on the levitation frame",
+              0.025, "(0.05 / 2) gamma0 / g_h  (force ~ gamma^2)"))
+    fig, axs = pyplot().subplots(1, 2, figsize=(12, 4.8))
+    for ax, (key, title, frac, formula) in zip(axs, cases):
+        tt, yy = t.responses[key]
+        ax.plot(tt, yy * 1e3, label="mean gap change, linear closed loop")
+        end = float(yy[-1])
+        ax.axhline(end * 1e3, color="r", ls="--", lw=0.8,
+                   label=f"value at t = {tt[-1]:g} s: {end * 1e3:+.3g} mm")
+        note = (f"steady offset {end * 1e3:+.3g} mm: the PI drives the flux error\n"
+                "gamma_ref - gamma to zero, and the gap enters gamma_ref only\n"
+                "through the proportional g_h (no integral of the gap error)")
+        if pl.gap_gain:
+            note += (f";\nflux balance: -{formula} = {-frac * g0 / pl.gap_gain * 1e3:+.3g} mm\n"
+                     f"(gamma0 = {g0:.4g} A/m, g_h = {pl.gap_gain:.4g} A/m per m)")
+        ax.annotate(note, (tt[-1], end * 1e3), xytext=(0.97, 0.5), textcoords="axes fraction",
+                    ha="right", va="center", fontsize=7,
+                    bbox=dict(fc="w", ec="0.6", lw=0.5),
+                    arrowprops=dict(arrowstyle="->", color="0.4", lw=0.6))
+        ax.axhline(0, color="k", lw=0.5)
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("mean gap change (mm)")
-        ax.set_title(title)
+        ax.set_ylabel("mean gap change h - h0 (mm; > 0: gap opens)")
+        ax.set_title(title, fontsize=9)
         ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"Linear responses of the tuned loop ({t.rule}, {pl.speed_kmh:g} km/h, "
+                 f"{pl.at}): the gap closes (< 0) when the frame rises", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, folder, "responses.png")
 
 
 def _nonlinear_trace(nl, folder: Path) -> str:
-    """The gaps of the nonlinear verification run with their bounds."""
-    fig, ax = pyplot().subplots(figsize=(8, 4))
-    ax.plot(nl.time, nl.gap * 1e3, lw=0.6)
-    for b in nl.bounds_m:
-        ax.axhline(b * 1e3, color="r", ls="--", lw=0.8)
+    """The gaps of the nonlinear verification run with their pass/fail bounds labelled."""
+    fig, ax = pyplot().subplots(figsize=(10, 4.5))
+    lo, hi = nl.bounds_m
+    h0 = (lo + hi) / 2
+    ax.axhline(lo * 1e3, color="r", ls="--", lw=0.9,
+               label=f"lower bound 0.5 h0 = {lo * 1e3:g} mm (the check fails below)")
+    ax.axhline(hi * 1e3, color="m", ls="--", lw=0.9,
+               label=f"upper bound 1.5 h0 = {hi * 1e3:g} mm (the check fails above)")
+    ax.axhline(h0 * 1e3, color="k", lw=0.5, ls=":", label=f"h0 = {h0 * 1e3:g} mm (nominal)")
+    gap = np.asarray(nl.gap).reshape(len(nl.time), -1)
+    cmap = pyplot().get_cmap("viridis")
+    for k in range(gap.shape[1]):
+        ax.plot(nl.time, gap[:, k] * 1e3, lw=0.6, color=cmap(k / max(gap.shape[1] - 1, 1)),
+                label=f"gap h_{k + 1}, magnet {k + 1}")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("gap h_k (mm)")
-    ax.set_title(f"Nonlinear run with the tuned gains, {nl.speed_kmh:g} km/h, "
-                 f"aero {'on' if nl.aero else 'off'} (all magnets)")
+    ax.set_ylim(lo * 1e3 - 0.1 * h0 * 1e3, hi * 1e3 + 0.1 * h0 * 1e3)
+    verdict = "PASSED" if nl.passed else f"FAILED ({nl.status})"
+    ax.set_title(f"Nonlinear run with the tuned gains, {nl.speed_kmh:g} km/h, aero "
+                 f"{'on' if nl.aero else 'off'}: gaps {nl.gap_min * 1e3:.3g}-"
+                 f"{nl.gap_max * 1e3:.3g} mm, {verdict}", fontsize=10)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     return save_figure(fig, folder, "nonlinear_check.png")
 
