@@ -12,22 +12,54 @@ from .common import (Parser, add_limit_flags, limited, load_params, output_folde
 __all__ = ["register_study", "register_sweep", "register_margins"]
 
 
+def _second_design(args):
+    """``--gains FILE`` / ``--design robust`` (one of them), checked before any work: the
+    second design's parameters (file), "robust", or None."""
+    if args.gains is not None and args.design == "robust":
+        raise ParameterError(f"--gains {args.gains} and --design robust both give the second "
+                             "design: use one of them")
+    if args.gains is None:
+        return args.design
+    from ..physics import parameters as prm
+
+    if not str(args.gains).strip():
+        raise ParameterError("--gains: give a parameter TOML file")
+    return prm.load(args.gains)
+
+
+def _design_line(name: str, d: dict) -> str:
+    """One printed line per design: its gains and its claims' states."""
+    g = d["gains"]
+    states = ", ".join(
+        f"{v['claim']} {v.get('state') or ('holds' if v['holds'] else 'does not hold')}"
+        for v in d["verdicts"])
+    return (f"  {name}: Kp = {g['kp']:.5g} V m/A, Ki = {g['ki']:.5g} V m/(A s), g_h = "
+            f"{g['gap_gain']:.5g} A/m per m, g_d = {g['gap_rate_gain']:.5g} A s/m per m; claims "
+            f"{states}")
+
+
 def cmd_study_paper(args) -> int:
     from .. import paper_study
 
+    second = _second_design(args)
     params = load_params(args)
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise ParameterError(f"--workers = {args.workers} is out of range: allowed 1 to 1024")
     if not 1 <= args.seeds <= 1000:
         raise ParameterError(f"--seeds = {args.seeds} is out of range: allowed 1-1000")
-    params = with_overrides(params, **{"simulation.dt_s": args.dt})
+    from ..studies.paper_checks import converged_step
+
+    params = with_overrides(params, **{"simulation.dt_s": args.dt})    # range-checked
+    dt = args.dt if args.dt is not None else converged_step(params)[0]
     out = output_folder(args.out)
     from ..solvers.budget import check_study
 
-    warn_if_large(check_study(params, quick=args.quick, workers=args.workers,
-                              seeds=args.seeds))
-    res = paper_study(params, out, quick=args.quick, workers=args.workers,
-                      scheduler=args.scheduler, progress=not args.no_progress, seeds=args.seeds)
+    warn_if_large(check_study(params, quick=args.quick, workers=args.workers, dt=dt,
+                              seeds=args.seeds, designs=1 if second == "zn" else 2))
+    res = paper_study(params, out, quick=args.quick, dt=args.dt, workers=args.workers,
+                      scheduler=args.scheduler, progress=not args.no_progress, seeds=args.seeds,
+                      gains=None if isinstance(second, str) else args.gains,
+                      design="robust" if second == "robust" else "zn")
     print(f"paper study ({'quick' if args.quick else 'full grid'}, {plural(args.seeds, 'seed')}) "
           f"in {res.timings['total_s']:.1f} s:")
     for v in res.verdicts:
@@ -36,7 +68,12 @@ def cmd_study_paper(args) -> int:
     failed = getattr(res, "failures", None) or res.failed
     if failed:
         print(f"  {len(failed)} runs failed (listed in report.md and verdicts.json)")
-    print(f"  wrote {out / 'report.md'}, {out / 'sweep.nc'}, figures and {out / 'zn_report.md'}")
+    designs = getattr(res, "designs", None) or {}
+    for key, name in (("zn", "Z-N design"), ("robust", "second design")):
+        if key in designs:
+            print(_design_line(name, designs[key]))
+    print(f"  wrote {out / 'report.md'}, {out / 'sweep.nc'}, figures and {out / 'zn_report.md'}"
+          + (f"; the second design in {out / 'robust'}" if "robust" in designs else ""))
     return 0
 
 
@@ -48,11 +85,20 @@ def register_study(sub) -> None:
     sp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
     sp.add_argument("--out", default="out/paper", help="output folder")
     sp.add_argument("--quick", action="store_true", help="coarse grid (100 km/h steps)")
-    sp.add_argument("--dt", type=float, default=None, help="time step, s (default 1e-3)")
+    sp.add_argument("--dt", type=float, default=None,
+                    help="time step, s (default: the step that keeps the figures within 1 %%, "
+                         "0.5 ms for the preset)")
     sp.add_argument("--seeds", type=int, default=8,
                     help="irregularity seeds of the main sweep, 1-1000 (default 8)")
     sp.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     sp.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
+    sp.add_argument("--gains", default=None, metavar="FILE",
+                    help="a second design: the whole [controller] section of this parameter "
+                         "TOML (e.g. from 'maglev-ctrl design --write-params'); its runs in "
+                         "OUT/robust, side by side in report.md")
+    sp.add_argument("--design", choices=("zn", "robust"), default="zn",
+                    help="robust: run the robust design (OUT/robust_design) as the second "
+                         "design (not with --gains); default zn: the Z-N design only")
     sp.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_limit_flags(sp)
     sp.set_defaults(func=limited(cmd_study_paper))
@@ -133,17 +179,21 @@ def cmd_margins(args) -> int:
     speeds = parse_speeds(args.speeds, "--speeds", allow_zero=True)
     params = with_overrides(params, **{"aero.scale": args.aero_scale})
     gains = None
-    if args.gains:
-        gc = prm.load(args.gains).controller
-        gains = dict(kp=gc.kp, ki=gc.ki, kd=gc.kd)
+    if args.gains is not None:    # its whole [controller] section (the gap gains too)
+        if not str(args.gains).strip():
+            raise ParameterError("--gains: give a parameter TOML file")
+        gains = prm.load(args.gains)
     out = output_folder(args.out)
     st = stability_study(params, speeds, gains, aero=not args.no_aero, at=args.at,
                    verify=not args.no_verify, progress=False if args.no_progress else None)
     files = write_stability_study(st, out)
-    g = st.gains
+    g, c = st.gains, st.params.controller
     print(f"margins over {speeds[0]:g}-{speeds[-1]:g} km/h ({len(speeds)} speeds, {st.at}, aero "
           f"{'on' if st.aero else 'off'}, aero.scale {params.aero.scale:g}); Kp = {g['kp']:.5g}, "
           f"Ki = {g['ki']:.5g}, Kd = {g['kd']:.5g}")
+    src = f"the whole [controller] section of {args.gains}" if gains else "the parameters"
+    print(f"  gains from {src}: these and g_h = {g['gap_gain']:.5g} A/m per m, g_d = "
+          f"{g['gap_rate_gain']:.5g} A s/m per m, loop delay {c.loop_delay_s * 1e3:g} ms")
     ds = st.margins
     okm = ds.status.values == "ok"
     stable = okm & (ds.n_unstable.values == 0)
@@ -179,8 +229,9 @@ def register_margins(subparsers) -> None:
     mp.add_argument("--speeds", required=True,
                     help="speed grid START:STOP:STEP (or one speed), km/h, 0-2000")
     mp.add_argument("--params", help="parameter TOML file (default: the paper preset)")
-    mp.add_argument("--gains", help="parameter TOML whose controller Kp, Ki, Kd are used "
-                                    "(e.g. from 'maglev-ctrl tune --write-params')")
+    mp.add_argument("--gains", help="parameter TOML whose whole [controller] section is used "
+                                    "(Kp, Ki, Kd, g_h, g_d, loop delay; e.g. from 'maglev-ctrl "
+                                    "tune --write-params' or 'design --write-params')")
     mp.add_argument("--aero-scale", type=float, default=None,
                     help="factor on both aerodynamic coefficient tables (aero.scale)")
     mp.add_argument("--at", choices=("approach", "midspan"), default="approach",

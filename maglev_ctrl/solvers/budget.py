@@ -371,7 +371,16 @@ def estimate_study(params, *, quick: bool = False, dt: float | None = None,
 
 def check_study(params, *, quick: bool = False, dt: float | None = None,
                 workers: int | None = None, seeds: int = 1, max_memory=None,
-                max_output=None) -> Estimate:
-    """:func:`estimate_study`, refused above the limits (ResourceError)."""
-    return _refuse(estimate_study(params, quick=quick, dt=dt, workers=workers, seeds=seeds),
-                   max_memory, max_output, True)
+                max_output=None, designs: int = 1) -> Estimate:
+    """:func:`estimate_study`, refused above the limits (ResourceError). ``designs``: the
+    designs the study runs one after the other (a second one adds its main sweep on
+    ``seeds`` seeds and its two re-checks, aero on and off, to the output; the memory is a
+    design's)."""
+    est = estimate_study(params, quick=quick, dt=dt, workers=workers, seeds=seeds)
+    if designs > 1:
+        main, _, recheck = STUDY_RUNS[bool(quick)]
+        extra = (designs - 1) * 2 * (main * seeds + 2 * recheck) * RECORD_BYTES * 1.5
+        est = Estimate(est.what.replace("the paper study (", f"the paper study ({designs} "
+                                        "designs, ", 1), est.steps, est.memory,
+                       est.output + extra)
+    return _refuse(est, max_memory, max_output, True)

@@ -225,14 +225,15 @@ def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> d
 
 
 def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],
-                 failed: list[dict] = ()) -> dict:
+                 failed: list[dict] = (), step: tuple | None = None) -> dict:
     """Everything the figures draw (see :func:`~maglev_ctrl.studies.paper_report.write_figures`):
     Fig. 5's profile and PSD, the curves of Figs. 6-7 (the ensemble mean and 5-95 % band
     over the seeds, :func:`~maglev_ctrl.studies.paper_ensemble.spread`: speed km/h, m/s^2,
     seeds used), the first computed excitation speeds of the girder modes
     (:func:`excitation_speeds`), the aero-on / aero-off ratios (the same statistics of the
     per-seed paired ratios), the table variants and the speeds of the failed runs
-    (``failed``: aero -> km/h; they are left out of the statistics)."""
+    (``failed``: aero -> km/h; they are left out of the statistics); ``step``: (the time
+    step s, the step-size check's ``errors``) the figures state, if given."""
     from ..physics.model import Model
 
     model = Model(params)
@@ -245,7 +246,8 @@ def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],
                              if e["kind"] == "magnet passing" and e["k"] <= 3],
                 variants=[(s["variant"], s["speeds_kmh"], s["ratios"]) for s in sens],
                 failed={a: sorted({f["speed_kmh"] for f in failed if f["aero"] == a})
-                        for a in ("off", "on")})
+                        for a in ("off", "on")},
+                **({"step": dict(dt_s=step[0], errors=step[1])} if step else {}))
 
 
 # ---- the study --------------------------------------------------------------------------------
@@ -260,7 +262,9 @@ class StudyResult:
     sweep, sensitivity, step-size check, re-checks: part, speed km/h, aero, dt s, status,
     reason, time s); ``step_flag``: :func:`~maglev_ctrl.studies.paper_checks.step_flag`;
     ``warnings``: the lines the study wrote on stderr; ``seeds``: the main sweep's
-    irregularity seeds."""
+    irregularity seeds; ``designs``: ``verdicts.json``'s (``zn`` and, with a second design,
+    ``robust``: gains, verdicts, band ratios, responses; see
+    :mod:`~maglev_ctrl.studies.paper_designs`)."""
 
     out: Path
     verdicts: list
@@ -270,6 +274,7 @@ class StudyResult:
     step_flag: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     seeds: list = field(default_factory=list)
+    designs: dict = field(default_factory=dict)
 
 
 def _warn(flag: dict) -> list[str]:
@@ -345,6 +350,70 @@ def _first_seed_checks(tuned: prm.Parameters, ds: xr.Dataset, failed: list[dict]
     return sc
 
 
+def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
+                 workers, scheduler, progress, part: str = "sweep") -> dict:
+    """One design's main sweep (100-700 km/h, every 5 km/h, 100 with ``quick``; aero on and
+    off; ``seed_list``) into ``out/sweep_runs`` and ``out/sweep.nc``, its failed runs, the
+    step-size check on its first seed and the modal / actuator re-checks (``out/...``).
+    Returns ``ds``, ``failed``, ``sc`` (:func:`_step_checks`), ``rechecks`` and ``timings``
+    (s: sweep, step-size check, re-checks)."""
+    from .sweep import run_sweep
+
+    tm, t1 = {}, time.perf_counter()
+    ds = run_sweep(p, np.arange(100.0, 700.01, 100.0 if quick else 5.0), aero=("on", "off"),
+                   seeds=seed_list, out=out / "sweep_runs", workers=workers,
+                   scheduler=scheduler, progress=progress)
+    failed = chk.sweep_failures(ds, out / "sweep_runs", part, dt)
+    tm["sweep_s"] = time.perf_counter() - t1
+    write_netcdf(out / "sweep.nc", ds)
+    t3 = time.perf_counter()
+    sc = _first_seed_checks(p, ds, failed, seed_list[0], quick, dt)
+    tm["step_size_check_s"] = time.perf_counter() - t3
+    t5 = time.perf_counter()
+    kw = dict(quick=quick, workers=workers, scheduler=scheduler, progress=progress, dt=dt,
+              failures=failed, step_errors=sc["errors"])
+    rechecks = [r for r in (modal_check(p, ds, out, **kw), actuator_check(p, ds, out, **kw))
+                if r is not None]
+    tm["rechecks_s"] = time.perf_counter() - t5
+    return dict(ds=ds, failed=failed, sc=sc, rechecks=rechecks, timings=tm)
+
+
+def _second_design(second, tuned: prm.Parameters, out: Path, seed_list: list[int],
+                   run_kw: dict, timings: dict) -> tuple[dict, xr.Dataset]:
+    """The second design (:mod:`~maglev_ctrl.studies.paper_designs`): its parameters (the
+    robust design runs here), the same runs as the Z-N design's into ``out/robust``, its
+    verdicts and files; its stage times go into ``timings`` (``robust_...``). Returns its
+    entry of ``designs`` and its sweep."""
+    from . import paper_designs as pdz
+
+    t = time.perf_counter()
+    p2, info = pdz.design_params(second, tuned, out, run_kw["progress"])
+    if second.kind == "robust":
+        timings["robust_design_s"] = time.perf_counter() - t
+    runs = _design_runs(p2, out / pdz.FOLDER, seed_list, **run_kw)
+    timings.update({f"robust_{k}": v for k, v in runs["timings"].items()})
+    exc = [e for e in excitation_speeds(p2, 100.0, 700.0)
+           if e["kind"] == "magnet passing" and e["k"] <= 3]
+    entry = pdz.finish_design(p2, info, runs, out / pdz.FOLDER, h0=p2.magnet.nominal_gap_m,
+                              excitations=exc, step_json=_step_json(runs["sc"]))
+    return entry, runs["ds"]
+
+
+def _designs(tuned, ds, verdicts, entry, ds2, seed_list) -> tuple[dict, list[str]]:
+    """``verdicts.json``'s ``designs`` and the report's side-by-side section (none without
+    a second design)."""
+    from . import paper_designs as pdz
+
+    zn = dict(source="Ziegler-Nichols PI tuning", folder=".", gains=pdz.gains_of(tuned),
+              verdicts=verdicts)
+    if entry is None:
+        return {"zn": zn}, []
+    sbs = pdz.side_by_side(dict(zn, ds=ds), dict(entry, ds=ds2))
+    lines = pdz.side_by_side_markdown(sbs, entry, seeds=seed_list,
+                                      step_speeds=entry["step_speeds"], figure="fig_designs.png")
+    return {"zn": {**zn, **sbs["zn"]}, "robust": {**entry, **sbs["robust"]}}, lines
+
+
 def _step_json(sc: dict) -> dict:
     """verdicts.json's step-size entries."""
     return dict(step_size=sc["steps"], step_size_ratios=sc["ratios"],
@@ -368,7 +437,7 @@ def _ensemble_summary(ds: xr.Dataset, seeds: list[int], sens_seeds: list[int]) -
 def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
                 dt: float | None = None, workers: int | None = None,
                 scheduler: str | None = None, progress: bool = True,
-                seeds: int = DEFAULT_SEEDS) -> StudyResult:
+                seeds: int = DEFAULT_SEEDS, gains=None, design: str = "zn") -> StudyResult:
     """Run the whole paper study and write its files into ``out`` (see module docstring).
 
     Parameters
@@ -376,62 +445,63 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     params : the vehicle, guideway and controller (the controller's Kp, Ki are tuned here)
     out : output folder: ``report.md``, ``verdicts.json``, ``sweep.nc``, the figures,
         ``zn_report.md``, ``tuned_params.toml``, ``tuning/``, ``sweep_runs/`` (resumable),
-        ``sensitivity/``
+        ``sensitivity/``; with a second design ``robust/``, ``fig_designs.png``, ``robust_design/``
     quick : coarse grid (100 km/h steps), fewer sensitivity and step-size speeds
-    dt : time step, s (default: ``params.simulation.dt_s``)
+    dt : time step, s (default: the step that keeps every figure within 1 %,
+        :func:`~maglev_ctrl.studies.paper_checks.converged_step`: 0.5 ms for the preset)
     workers, scheduler, progress : passed to :func:`~maglev_ctrl.studies.sweep.run_sweep`
     seeds : irregularity seeds of the main sweep (1-1000; :func:`study_seeds`: from the
         parameters' own seed). The sensitivity uses the first :data:`SENSITIVITY_SEEDS`,
         the step-size check and the re-checks the first one only
+    gains : a second design: Parameters or a parameter file, its whole ``[controller]``
+    design : "zn" (a second design only with ``gains``) or "robust" (the robust design is
+        the second one; not with ``gains``); :mod:`~maglev_ctrl.studies.paper_designs`
 
     Failed runs do not stop the study: they are left out and listed (``report.md``,
     ``verdicts.json: failed_runs``). When dt is coarser than the figures need the study
     writes one ``maglev-ctrl: warning: ...`` line on stderr (also in the result's
     ``warnings``). Every argument after ``out`` is keyword-only.
     """
+    from . import paper_designs as pdz
     from . import paper_report
-    from .sweep import check_scheduler, run_sweep
+    from .sweep import check_scheduler
 
     seed_list = study_seeds(params, seeds)
     check_scheduler(scheduler, workers)   # before any work: nothing written for a bad one
+    second = pdz.second_design(gains, design, params)
     out, timings, t0 = Path(out), {}, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    if dt is not None:
-        params = params.replace(**{"simulation.dt_s": dt})
-    dt = params.simulation.dt_s
+    step_choice = "given (dt)"
+    if dt is None:          # the step that keeps every figure within 1 % (paper_checks)
+        dt, why = chk.converged_step(params)
+        step_choice = f"the study's choice for {chk.STUDY_ACCURACY:.0%}: {why}"
+    params = params.replace(**{"simulation.dt_s": dt})
     tuning, tuned = _tune(params, out, quick)
     timings["tuning_s"] = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    ds = run_sweep(tuned, np.arange(100.0, 700.01, 100.0 if quick else 5.0), aero=("on", "off"),
-                   seeds=seed_list, out=out / "sweep_runs", workers=workers,
-                   scheduler=scheduler, progress=progress)
-    failed = chk.sweep_failures(ds, out / "sweep_runs", "sweep", dt)
-    timings["sweep_s"] = time.perf_counter() - t1
-    write_netcdf(out / "sweep.nc", ds)
+    run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
+    zn = _design_runs(tuned, out, seed_list, **run_kw)
+    ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
+    timings.update(zn["timings"])
     t2 = time.perf_counter()
     sens_seeds = seed_list[:SENSITIVITY_SEEDS]
     sens = sensitivity(tuned, np.array([300.0, 500.0, 700.0]) if quick else
                        np.arange(400.0, 700.01, 50.0), out, workers, progress, dt, sens_seeds,
                        scheduler=scheduler)
     timings["sensitivity_s"] = time.perf_counter() - t2
-    t3 = time.perf_counter()
-    sc = _first_seed_checks(tuned, ds, failed, seed_list[0], quick, dt)
-    timings["step_size_check_s"] = time.perf_counter() - t3
-    t5 = time.perf_counter()
-    kw = dict(quick=quick, workers=workers, scheduler=scheduler, progress=progress, dt=dt,
-              failures=failed, step_errors=sc["errors"])
-    rechecks = [r for r in (modal_check(tuned, ds, out, **kw), actuator_check(tuned, ds, out, **kw))
-                if r is not None]
-    timings["rechecks_s"] = time.perf_counter() - t5
+    entry, ds2 = (None, None) if second is None else _second_design(
+        second, tuned, out, seed_list, run_kw, timings)
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
-        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed), tmp)
+        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"])), tmp)
+        if entry is not None:
+            figs += [pdz.fig_designs(ds, ds2, tmp)] + entry["figures"]
     verdicts = claim_verdicts(ds, params.magnet.nominal_gap_m, sens, failures=failed,
                               step_errors=sc["errors"])
     failures = (failed + [f for s in sens for f in s["failed"]] + sc["failed"]
-                + [f for r in rechecks for f in r["failed"]])
+                + [f for r in rechecks for f in r["failed"]] + (entry or {}).get("failures", []))
     ensemble = _ensemble_summary(ds, seed_list, sens_seeds)
     bands = list(zip(*ensemble["band_ratios"].values()))
+    designs, section = _designs(tuned, ds, verdicts, entry, ds2, seed_list)
     timings["figures_report_s"] = time.perf_counter() - t4
     timings["total_s"] = time.perf_counter() - t0
     peaks = fig7_peaks(ds, tuned)
@@ -440,9 +510,11 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
         verdicts=verdicts, bands=bands, steps=sc["steps"], sens=sens, failed=failures,
         figures=figs, timings=timings, quick=quick, dt=dt, peaks=peaks, rechecks=rechecks,
         comfort=comfort_and_actuator(ds), step_ratios=sc["ratios"], step_flag=sc["flag"],
-        step_errors=sc["errors"], ensemble=ensemble))
+        step_errors=sc["errors"], ensemble=ensemble, designs=section))
     write_json(out / "verdicts.json", dict(
         verdicts=verdicts, ensemble=ensemble, **_step_json(sc), failed_runs=failures,
-        timings=timings, rechecks=rechecks, fig7_peaks=peaks))
+        timings=timings, rechecks=rechecks, fig7_peaks=peaks, designs=designs,
+        step_choice=dict(dt_s=dt, girder_period_match=params.simulation.girder_period_match,
+                         why=step_choice)))
     return StudyResult(out, verdicts, timings, failed, failures, sc["flag"], _warn(sc["flag"]),
-                       seed_list)
+                       seed_list, designs)

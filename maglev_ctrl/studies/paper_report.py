@@ -59,12 +59,36 @@ def _ensemble_curve(ax, c: dict, style: str, label: str):
     return line
 
 
+def _step_note(step: dict | None, *keys: tuple) -> str:
+    """The time step and the step errors at it of the figure quantities ``keys`` ((quantity,
+    aero) of ``step["errors"]``, :func:`~maglev_ctrl.studies.paper_checks.step_errors`) in
+    one line; "" without ``step``."""
+    if not step:
+        return ""
+    parts = []
+    for q, aero in keys:
+        e = (step.get("errors") or {}).get((q, aero))
+        what = _FIG_QTY.get(q, q) + (" ratio" if aero == "ratio" else "")
+        if e is None:
+            parts.append(f"{what}: not checked")
+        elif e.get("error") is None:
+            parts.append(f"{what}: undetermined (report.md, Step size)")
+        else:
+            parts.append(f"{what}: {e['error']:.2%} (largest, at {e['speed_kmh']:g} km/h)")
+    return (f"dt = {step['dt_s'] * 1e3:g} ms; step error at dt (against the Richardson "
+            f"extrapolation of dt/2, dt/4):" + ("\n" if len(parts) > 1 else " ")
+            + "; ".join(parts))
+
+
+_FIG_QTY = {"a_v_max": "a_v,max", "a_mid_max_departure": "girder a_max"}
+
+
 def _fig_vs_speed(curves: dict, excitations: list, name: str, title: str, ylabel: str,
-                  folder: Path, failed: dict | None = None) -> str:
+                  folder: Path, failed: dict | None = None, note: str = "") -> str:
     """A response against speed, aero off and on (ensemble mean, 5-95 % band over the
     seeds), with the computed speeds at which the magnet-passing frequency k v / d meets a
     girder mode, and the speeds of failed runs (``failed``: aero -> speeds km/h; left out of
-    the statistics) marked on the axis."""
+    the statistics) marked on the axis; ``note``: a second title line (:func:`_step_note`)."""
     fig, ax = pyplot().subplots(figsize=(8, 4.5))
     for aero, style in (("off", "o-"), ("on", "s-")):
         line = _ensemble_curve(ax, curves[aero], style, f"aero {aero}")
@@ -81,16 +105,17 @@ def _fig_vs_speed(curves: dict, excitations: list, name: str, title: str, ylabel
                     va="top", color="0.4")
     ax.set_xlabel("speed v (km/h)")
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
+    ax.set_title(title + (f"\n{note}" if note else ""), fontsize=10 if not note else 8)
     ax.grid(True, lw=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return save_figure(fig, folder, name)
 
 
-def _fig_aero_ratio(ratios: dict, variants: list, folder: Path) -> str:
-    """aero-on / aero-off of the car body and the girder, and of the table variants."""
-    fig, ax = pyplot().subplots(figsize=(8, 4.5))
+def _fig_aero_ratio(ratios: dict, variants: list, folder: Path, note: str = "") -> str:
+    """aero-on / aero-off of the car body and the girder, and of the table variants;
+    ``note``: a last title line (:func:`_step_note`)."""
+    fig, ax = pyplot().subplots(figsize=(9, 5))
     for var, label in (("a_v_max", "car body a_v,max"), ("a_mid_max_departure", "girder a_max")):
         _ensemble_curve(ax, ratios[var], "o-", f"{label} (paired per seed)")
     for variant, speeds, ratio in variants:
@@ -98,7 +123,10 @@ def _fig_aero_ratio(ratios: dict, variants: list, folder: Path) -> str:
     ax.axhline(1, color="k", lw=0.5)
     ax.set_xlabel("speed v (km/h)")
     ax.set_ylabel("aero-on / aero-off (-)")
-    ax.set_title("Amplification by the aerodynamic loads")
+    ax.set_title("Aero-on / aero-off ratio per speed of the car-body a_v,max and the "
+                 "departure-girder midspan a_max\n(paired per seed: the same irregularity with "
+                 "and without the aerodynamic loads; crosses: a_v,max with each aerodynamic "
+                 "table variant)" + (f"\n{note}" if note else ""), fontsize=8)
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -113,18 +141,24 @@ def write_figures(data: dict, folder: Path) -> list[str]:
     ``psd_eq14`` m^2/(rad/m)), ``curves`` (var -> aero -> ``spread`` dict: speeds km/h,
     mean, p5, p95 m/s^2, n seeds used), ``excitations``, ``ratios`` (var -> the same of the
     per-seed aero-on / aero-off ratios),
-    ``variants`` ((name, speeds km/h, a_v,max ratios) of each aerodynamic table) and
-    ``failed`` (aero -> speeds km/h of the failed runs, NaN in the curves; optional).
+    ``variants`` ((name, speeds km/h, a_v,max ratios) of each aerodynamic table),
+    ``failed`` (aero -> speeds km/h of the failed runs, NaN in the curves; optional) and
+    ``step`` (optional: ``dt_s`` the sweep's time step, s, and ``errors`` the step-size
+    check's :func:`~maglev_ctrl.studies.paper_checks.step_errors`, (quantity, aero) ->
+    entry with the relative ``error`` or None): Figs. 6-7 and the ratio state them.
     """
     names = [_fig5_irregularity(data["irregularity"], folder)]
+    step = data.get("step")
     for var, name, title, ylabel in (
             ("a_v_max", "fig6_av_max.png", "Fig. 6: car-body a_v,max (eq 15) vs speed",
              "a_v,max (m/s^2)"),
             ("a_mid_max_departure", "fig7_a_mid_max.png",
              "Fig. 7: departure-girder midspan a_max vs speed", "a_max (m/s^2)")):
         names.append(_fig_vs_speed(data["curves"][var], data["excitations"], name, title,
-                                   ylabel, folder, data.get("failed")))
-    names.append(_fig_aero_ratio(data["ratios"], data["variants"], folder))
+                                   ylabel, folder, data.get("failed"),
+                                   note=_step_note(step, (var, "any"))))
+    names.append(_fig_aero_ratio(data["ratios"], data["variants"], folder, note=_step_note(
+        step, ("a_v_max", "ratio"), ("a_mid_max_departure", "ratio"))))
     return names
 
 
@@ -450,7 +484,8 @@ def _rechecks(rechecks: list[dict]) -> list[str]:
 
 def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, sens, failed,
                     figures, timings, quick, dt, peaks=(), rechecks=(), comfort=(),
-                    step_ratios=(), step_flag=None, step_errors=None, ensemble=None) -> str:
+                    step_ratios=(), step_flag=None, step_errors=None, ensemble=None,
+                    designs=()) -> str:
     """The text of ``report.md``.
 
     Parameters
@@ -478,6 +513,8 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
     step_errors : unused here (the verdicts carry theirs); kept for the JSON's symmetry
     ensemble : the seeds, the interval method and what ran on fewer seeds
         (:func:`~maglev_ctrl.studies.paper._ensemble_summary`; None: one seed)
+    designs : the lines of the section "Both designs side by side"
+        (:func:`~maglev_ctrl.studies.paper_designs.side_by_side_markdown`; empty: one design)
     """
     L = _header(params, speeds, quick, dt, ensemble)
     L += step_warning(step_flag)
@@ -492,6 +529,7 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
     L += _sensitivity(sens)
     L += _step_size(steps, dt, step_ratios, step_flag)
     L += _rechecks(list(rechecks))
+    L += list(designs)
     L += _failed(failed)
     closing = closing_sections([*NOT_IN_PAPER, "errata applied to the paper's equations: see "
                                 "`docs/model.md` section 7"], figures)

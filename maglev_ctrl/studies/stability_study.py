@@ -23,11 +23,25 @@ from .stability_critical import CriticalSpeed, critical_speed_map, find_critical
 from .stability_scan import Scan, margins_vs_speed, progress_bar, study_loop
 from .stability_verify import verify_critical_speed
 
-__all__ = ["StabilityStudy", "critical_speeds", "run_study", "GIRDER_SPEEDS_KMH"]
+__all__ = ["StabilityStudy", "critical_speeds", "run_study", "with_controller",
+           "GIRDER_SPEEDS_KMH"]
 
 #: speeds of the over-girder check, km/h: standstill and crawling (where EMS lines meet the
 #: self-excited vibration) and one cruising speed
 GIRDER_SPEEDS_KMH = (0.0, 20.0, 100.0)
+
+
+def with_controller(params: prm.Parameters, gains) -> tuple[prm.Parameters, dict | None]:
+    """``(params, gains)`` for :func:`study_loop`: a ``gains`` that is a
+    :class:`~maglev_ctrl.physics.parameters.Parameters` (e.g. a designed parameter file) or a
+    ``Controller`` replaces the whole ``[controller]`` section (Kp, Ki, Kd, g_h, g_d, the
+    loop delay, ...: nothing of it is silently dropped); a dict (kp, ki, kd, gap_gain,
+    gap_rate_gain) or None is passed on."""
+    if isinstance(gains, prm.Parameters):
+        gains = gains.controller
+    if isinstance(gains, prm.Controller):
+        return params.replace(controller=gains), None
+    return params, gains
 
 
 def critical_speeds(params: prm.Parameters, speeds_kmh, *, gains: dict | None = None,
@@ -44,7 +58,7 @@ def critical_speeds(params: prm.Parameters, speeds_kmh, *, gains: dict | None = 
     ``verify``: nonlinear runs just below and above each (:func:`verify_critical_speed`,
     tqdm bar if ``progress``; None: on a terminal only).
     """
-    params, g, tf = study_loop(params, gains)
+    params, g, tf = study_loop(*with_controller(params, gains))
     speeds = np.unique(np.asarray(speeds_kmh, dtype=float))
     scan = Scan(params, aero, at)
     found = find_critical_speeds(scan, speeds, g=g, tf=tf, scan_step_kmh=scan_step_kmh,
@@ -89,11 +103,12 @@ def run_study(params: prm.Parameters, speeds_kmh, gains: dict | None = None, *, 
     """Margins over ``speeds_kmh`` (km/h), every critical speed in their range (verified by
     nonlinear runs unless ``verify`` is False), and optionally the critical-speed map over
     ``map_scales`` x ``map_factors`` on ``map_speeds_kmh`` (default the same speeds).
-    ``gains`` override ``params.controller`` (see :func:`loop_gains`). The vehicle over a
+    ``gains`` override ``params.controller`` (a dict: see :func:`loop_gains`; a Parameters
+    or Controller: its whole section, :func:`with_controller`). The vehicle over a
     girder: ``girder_positions`` frozen positions at each of ``girder_speeds_kmh`` (standstill
     and crawling speeds: the self-excited case), with the model's modes and one more (0 or an
     empty tuple: not checked)."""
-    params, g, _ = study_loop(params, gains)
+    params, g, _ = study_loop(*with_controller(params, gains))
     ds = margins_vs_speed(params, speeds_kmh, aero=aero, at=at, progress=progress)
     sp = ds.speed_kmh.values
     crit = critical_speeds(params, sp, aero=aero, at=at, verify=verify, progress=progress)
