@@ -149,13 +149,13 @@ def full_run(tmp_path_factory):
 
 
 def test_simulate_exits_0_and_writes_summary(full_run):
-    """simulate exits 0, on stderr only the step warning (the paper's 1 ms is coarser than the
-    girder a_max needs), and summary.json has every key, numerics finite."""
+    """simulate exits 0, nothing on stderr (with the girder modes pre-warped the paper's 1 ms
+    resolves the figures within 5 %: no step warning), and summary.json has every key,
+    numerics finite."""
     d, proc = full_run
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((d / "out" / "summary.json").read_text())
-    assert proc.stderr.splitlines() == [f"maglev-ctrl: warning: {w}" for w in summary["warnings"]]
-    assert len(summary["warnings"]) == 1 and "dt = 0.001 s" in summary["warnings"][0]
+    assert proc.stderr == "" and summary["warnings"] == []
     for key in SUMMARY_KEYS:
         assert key in summary, key
         val = summary[key]

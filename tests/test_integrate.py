@@ -142,9 +142,11 @@ def reference_300():
 
 
 @pytest.mark.slow
-def test_newmark_matches_idas_at_300kmh(paper_model, reference_300, capsys):
-    """Closed loop, irregularity and aero at 300 km/h: a_v,max within 1 % at dt = 1 ms;
+def test_newmark_matches_idas_at_300kmh(reference_300, capsys):
+    """Closed loop, irregularity and aero at 300 km/h, the paper's plain Newmark (no girder
+    pre-warping, tests/test_period_match.py for that): a_v,max within 1 % at dt = 1 ms;
     departure-girder midspan a_max within 2 % at dt = 0.25 ms, converging at order ~2."""
+    paper_model = Model(paper().replace(**{"simulation.girder_period_match": False}))
     ref = reference_300.summary
     runs = {dt: simulate(paper_model, 300.0, aero=True, dt=dt).raise_if_failed().summary
             for dt in (1e-3, 5e-4, 2.5e-4)}

@@ -59,9 +59,9 @@ def test_the_factors(model):
     np.testing.assert_allclose(cf, np.tan(x) / x, rtol=1e-12)
     off = [np.asarray(v).ravel() for v in period_match_factors(model, _p(False))]
     assert np.all(off[0] == 1.0) and np.all(off[1] == 1.0)
-    assert period_match_handover(model, DT) is None          # off in the preset's file
-    on = Model(paper().replace(**{"simulation.girder_period_match": True}))
-    np.testing.assert_allclose(period_match_handover(on, DT)[0], kf, rtol=1e-12)
+    np.testing.assert_allclose(period_match_handover(model, DT)[0], kf, rtol=1e-12)  # default
+    plain = Model(paper().replace(**{"simulation.girder_period_match": False}))
+    assert period_match_handover(plain, DT) is None
 
 
 @pytest.mark.parametrize("mode", [1, 3])
@@ -114,3 +114,30 @@ def test_resonant_acceleration_amplitude_is_the_closed_form(model):
         amp[match] = np.max(np.abs(Xs[2 * nm + 2, last]))
     assert amp[True] == pytest.approx(exact, rel=5e-3)
     assert abs(amp[False] / exact - 1) > 0.3
+
+
+def test_the_handover_gives_the_physical_state_at_resonance(model):
+    """Mode 3 in resonant steady state under F0 sin(w t): the continuous solution is
+    q = -F0 / (c w) cos(w t), v = F0 / c sin(w t). The pre-warped discrete state mapped by
+    ``period_match_handover`` (psi^2 q, psi v) equals it within 0.1 % of the amplitude; the
+    unmapped one is off by about psi^2 - 1 = 2.3 % (what a span leaving the window would
+    otherwise carry into its closed-form free vibration)."""
+    nm = model.layout.n_modes
+    nw = _one_span(model)
+    w, c = model.omega_modes[2], model.modal_damping[2]
+    zeta = c / (2 * model.modal_mass * w)
+    n = int(12.0 / (zeta * w) / DT)
+    t = np.arange(1, n + 1) * DT
+    F0 = 1e4
+    f = np.zeros((nm + 1, n))
+    f[2], f[nm] = 1.0, F0 * np.sin(w * t)
+    Xs = nw.run_steps(np.zeros(nw.nX), f, _p(True))[0]
+    on = Model(paper().replace(**{"simulation.girder_period_match": True}))
+    k2, k1 = (h[2] for h in period_match_handover(on, DT))
+    last = slice(n - int(2 * 2 * math.pi / w / DT), n)
+    q_exact, v_exact = -F0 / (c * w) * np.cos(w * t[last]), F0 / c * np.sin(w * t[last])
+    amp_q, amp_v = F0 / (c * w), F0 / c
+    q_d, v_d = Xs[2, last], Xs[nm + 2, last]
+    assert np.max(np.abs(k2 * q_d - q_exact)) < 1e-3 * amp_q
+    assert np.max(np.abs(k1 * v_d - v_exact)) < 1e-3 * amp_v
+    assert np.max(np.abs(q_d - q_exact)) > 0.015 * amp_q

@@ -25,6 +25,15 @@ from maglev_ctrl.solvers.resolution import (
 from maglev_ctrl.solvers.simulate import simulate
 
 
+def plain():
+    """The paper preset with the paper's plain Newmark (no girder pre-warping)."""
+    return paper().replace(**{"simulation.girder_period_match": False})
+
+
+def matched():
+    return paper().replace(**{"simulation.girder_period_match": True})
+
+
 def _omega(params, n: int) -> float:
     """Mode n of a simply supported span, rad/s: (n pi / L)^2 sqrt(EI / m)."""
     g = params.guideway
@@ -36,7 +45,7 @@ def _omega(params, n: int) -> float:
 def test_the_girder_rule_from_the_highest_mode(modes):
     """dt_max = sqrt(12 x 0.2 %) / w_n of the highest mode: 0.42 ms for the preset's three
     modes (58.3 Hz), which flags the paper's 1 ms and 0.5 ms; (3/5)^2 of it with five."""
-    params = paper().replace(**{"guideway.modes_per_span": modes})
+    params = plain().replace(**{"guideway.modes_per_span": modes})
     advice = step_advice(Model(params), 300.0)
     w = _omega(params, modes)
     assert advice.dt_max_s == pytest.approx(math.sqrt(12 * GIRDER_PERIOD_ERROR) / w, rel=1e-12)
@@ -86,7 +95,7 @@ def _errors(params, speed, dts, fine=6.25e-5):
 def test_the_rule_is_calibrated_on_two_spans_at_700_kmh():
     """Measured against dt = 0.0625 ms: 1 ms misses the girder a_max by more than 5 % and
     is flagged; at dt_max both figures are within 5 %."""
-    params = paper().replace(**{"guideway.n_spans": 2})
+    params = plain().replace(**{"guideway.n_spans": 2})
     dt_max = step_advice(Model(params), 700.0).dt_max_s
     _, err = _errors(params, 700.0, [1e-3, dt_max])
     assert err[1e-3][0] > ACCURACY
@@ -98,7 +107,7 @@ def test_the_rule_matches_the_measured_step_errors_of_the_paper_preset():
     0.125 ms against 0.0625 ms: every step with a girder a_max error above 5 % is flagged
     (1 ms: ~30 %, 0.5 ms: ~6 %), every accepted one is within it; a_v,max is within 1 %."""
     dts = [1e-3, 5e-4, 2.5e-4, 1.25e-4]
-    model, err = _errors(paper(), 300.0, dts)
+    model, err = _errors(plain(), 300.0, dts)
     advice = step_advice(model, 300.0)
     assert err[1e-3][0] > 0.2 and err[5e-4][0] > ACCURACY
     for dt in dts:
@@ -117,5 +126,47 @@ def test_a_coarse_step_is_said_in_the_summary_and_on_stderr(tmp_path, capsys):
     assert "girder midspan a_max" in err[0]
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["warnings"] == [err[0].removeprefix("maglev-ctrl: warning: ")]
-    fine = simulate(Model(paper().replace(**{"guideway.n_spans": 2})), 300.0, dt=4e-4)
+    fine = simulate(Model(plain().replace(**{"guideway.n_spans": 2})), 300.0, dt=4e-4)
     assert fine.summary.warnings == []
+
+
+def test_the_matched_rule_is_the_peak_sampling():
+    """Girder modes pre-warped: no period error is left, the girder bound is the sampling
+    of its peak, 2 acos(1 - accuracy) / w (1.73 ms at 5 %, 0.77 ms at 1 %); at 1 % the car
+    body binds at 700 km/h (0.57 ms) and the study's step is 0.5 ms (plain: 0.1 ms)."""
+    from maglev_ctrl.studies.paper_checks import converged_step
+
+    model = Model(matched())
+    w = _omega(paper(), 3)
+    g = step_advice(model, 100.0)
+    assert g.dt_max_s == pytest.approx(2 * math.acos(1 - ACCURACY) / w, rel=1e-12)
+    assert "sampling the girder" in g.reason and g.warning(1e-3) is None
+    assert step_advice(model, 300.0, accuracy=0.01).dt_max_s == pytest.approx(
+        2 * math.acos(0.99) / w, rel=1e-12)
+    body = step_advice(model, 700.0, accuracy=0.01)
+    f = 700 / 3.6 / paper().irregularity.wavelength_min_m
+    assert body.dt_max_s == pytest.approx(math.sqrt(12 * 4 * 0.01) / (2 * math.pi * f), rel=1e-12)
+    assert "car body" in body.reason
+    assert converged_step(matched())[0] == 5e-4
+    assert converged_step(plain())[0] == 1e-4
+
+
+@pytest.mark.slow
+def test_the_study_step_is_within_1_percent_of_idas():
+    """Issue 12 acceptance: at the paper study's default step (pre-warped girder modes) the
+    car-body a_v,max and the departure girder's a_max at 300, 500 and 700 km/h (12 spans,
+    aero on, irregularity) are within 1 % of IDAS (rtol 1e-8, output every 0.25 ms: its
+    own peak sampling 0.1 %); the plain step at 1 ms is not (30 % at 300 km/h)."""
+    from maglev_ctrl.studies.paper_checks import converged_step
+
+    dt = converged_step(matched())[0]
+    for v in (300.0, 500.0, 700.0):
+        ref = simulate(Model(paper()), v, aero=True, dt=2.5e-4, integrator="idas",
+                       reference_tol=1e-8).raise_if_failed().summary
+        run = simulate(Model(matched()), v, aero=True, dt=dt).raise_if_failed().summary
+        for key in ("a_v_max", "a_mid_max_departure"):
+            err = abs(getattr(run, key) / getattr(ref, key) - 1)
+            assert err <= 0.01, (v, key, err)
+        if v == 300.0:
+            coarse = simulate(Model(plain()), v, aero=True, dt=1e-3).summary
+            assert coarse.a_mid_max_departure / ref.a_mid_max_departure - 1 > 0.2

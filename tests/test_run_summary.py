@@ -107,9 +107,15 @@ def test_departure_max_includes_the_free_vibration_after_exit(smooth_model):
     run = sim.simulate(model, SPEED).raise_if_failed()
     s, ds = run.summary, run.dataset
     p = model.run_inputs(SPEED)
+    if P.simulation.girder_period_match:                 # as simulate runs Newmark
+        p = p.replace(period_match=1.0)
     traj = sim._run_newmark(model, Route(model, p.speed_m_s, p.dt_s), p, model.equilibrium(p))
     np.testing.assert_array_equal(traj["time"], ds.time.values)      # the same run
     q_end, v_end = traj["girder"][0][-1][:, -1], traj["girder"][1][-1][:, -1]
+    if P.simulation.girder_period_match and P.guideway.n_spans - 1 not in traj["released_spans"]:
+        # still in the window at the end: the pre-warped state, made physical
+        psi = np.tan(model.omega_modes * p.dt_s / 2) / (model.omega_modes * p.dt_s / 2)
+        q_end, v_end = q_end * psi ** 2, v_end * psi
     m, c, k = modal_constants(P)
     dt = p.dt_s
     n_tail = int(round(20 * 2 * math.pi / math.sqrt(k[0] / m) / dt))  # 20 periods of mode 1

@@ -251,7 +251,7 @@ class Simulation:
                             "last span", 0.0, 1e4)
     paper_literal: bool = _f(False, "-", "-", "reproduce the printed equations (eq 8 gap sign, "
                              "no girder deflection in the gap); for comparison only")
-    girder_period_match: bool = _f(False, "-", "-", "Newmark runs pre-warp each girder mode's "
+    girder_period_match: bool = _f(True, "-", "-", "Newmark runs pre-warp each girder mode's "
                                    "stiffness and damping so that the discrete oscillation has "
                                    "the mode's own frequency (no period error; docs/model.md "
                                    "s.4); false: the paper's plain Newmark")
