@@ -57,6 +57,8 @@ __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "b
 DEFAULT_SEEDS = 8
 #: seeds of the aerodynamic-table sensitivity sweeps (the first of the study's)
 SENSITIVITY_SEEDS = 3
+#: speeds of the sensitivity sweeps, km/h: full grid, quick
+SENSITIVITY_SPEEDS = {False: np.arange(400.0, 700.01, 50.0), True: np.array([300.0, 500.0, 700.0])}
 #: the most seeds a study runs
 MAX_SEEDS = 1000
 
@@ -414,6 +416,21 @@ def _designs(tuned, ds, verdicts, entry, ds2, seed_list) -> tuple[dict, list[str
     return {"zn": {**zn, **sbs["zn"]}, "robust": {**entry, **sbs["robust"]}}, lines
 
 
+def _study_step(params: prm.Parameters, dt: float | None) -> tuple:
+    """The study's parameters at its step, the step (s) and how it was chosen (one clause,
+    with the girder pre-warping, docs/model.md s.4): ``dt`` when given, else the step that
+    keeps every figure within 1 % (:func:`~maglev_ctrl.studies.paper_checks.converged_step`)."""
+    why = "given (dt)"
+    if dt is None:
+        dt, reason = chk.converged_step(params)
+        why = f"the study's choice for {chk.STUDY_ACCURACY:.0%}: {reason}"
+    params = params.replace(**{"simulation.dt_s": dt})
+    return params, dt, why + ("; girder modes pre-warped to Newmark's discrete frequency "
+                              "(`simulation.girder_period_match`, docs/model.md s.4)"
+                              if params.simulation.girder_period_match else
+                              "; plain Newmark (`simulation.girder_period_match = false`)")
+
+
 def _step_json(sc: dict) -> dict:
     """verdicts.json's step-size entries."""
     return dict(step_size=sc["steps"], step_size_ratios=sc["ratios"],
@@ -471,11 +488,7 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     second = pdz.second_design(gains, design, params)
     out, timings, t0 = Path(out), {}, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    step_choice = "given (dt)"
-    if dt is None:          # the step that keeps every figure within 1 % (paper_checks)
-        dt, why = chk.converged_step(params)
-        step_choice = f"the study's choice for {chk.STUDY_ACCURACY:.0%}: {why}"
-    params = params.replace(**{"simulation.dt_s": dt})
+    params, dt, step_choice = _study_step(params, dt)
     tuning, tuned = _tune(params, out, quick)
     timings["tuning_s"] = time.perf_counter() - t0
     run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
@@ -484,9 +497,8 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     timings.update(zn["timings"])
     t2 = time.perf_counter()
     sens_seeds = seed_list[:SENSITIVITY_SEEDS]
-    sens = sensitivity(tuned, np.array([300.0, 500.0, 700.0]) if quick else
-                       np.arange(400.0, 700.01, 50.0), out, workers, progress, dt, sens_seeds,
-                       scheduler=scheduler)
+    sens = sensitivity(tuned, SENSITIVITY_SPEEDS[bool(quick)], out, workers, progress, dt,
+                       sens_seeds, scheduler=scheduler)
     timings["sensitivity_s"] = time.perf_counter() - t2
     entry, ds2 = (None, None) if second is None else _second_design(
         second, tuned, out, seed_list, run_kw, timings)
@@ -510,11 +522,11 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
         verdicts=verdicts, bands=bands, steps=sc["steps"], sens=sens, failed=failures,
         figures=figs, timings=timings, quick=quick, dt=dt, peaks=peaks, rechecks=rechecks,
         comfort=comfort_and_actuator(ds), step_ratios=sc["ratios"], step_flag=sc["flag"],
-        step_errors=sc["errors"], ensemble=ensemble, designs=section))
+        step_errors=sc["errors"], ensemble=ensemble, designs=section,
+        step_choice=step_choice))
     write_json(out / "verdicts.json", dict(
         verdicts=verdicts, ensemble=ensemble, **_step_json(sc), failed_runs=failures,
         timings=timings, rechecks=rechecks, fig7_peaks=peaks, designs=designs,
-        step_choice=dict(dt_s=dt, girder_period_match=params.simulation.girder_period_match,
-                         why=step_choice)))
+        step_choice=dict(dt_s=dt, why=step_choice)))
     return StudyResult(out, verdicts, timings, failed, failures, sc["flag"], _warn(sc["flag"]),
                        seed_list, designs)

@@ -378,11 +378,14 @@ def _step_findings(flag: dict, dt: float) -> list[str]:
     return [" ".join(L) + "\n"]
 
 
-def _step_size(steps: list[dict], dt: float, ratios=(), flag=None) -> list[str]:
-    L = ["## Step-size check\n",
-         "Maxima and gap extremes at dt, dt/2, dt/4, aero on and off (and the aero-on / "
-         "aero-off ratios); errors against the Richardson extrapolation of dt/2 and dt/4 "
-         "(second order). A run that failed has no value.\n"]
+def _step_size(steps: list[dict], dt: float, ratios=(), flag=None,
+               choice: str | None = None) -> list[str]:
+    L = ["## Step-size check\n"]
+    if choice:
+        L.append(f"Time step dt = {dt * 1e3:g} ms: {choice}.\n")
+    L.append("Maxima and gap extremes at dt, dt/2, dt/4, aero on and off (and the aero-on / "
+             "aero-off ratios); errors against the Richardson extrapolation of dt/2 and dt/4 "
+             "(second order). A run that failed has no value.\n")
     L += step_warning(flag)
     L += md_table(["speed (km/h)", "aero", "quantity", "dt", "dt/2", "dt/4", "converged",
                    "error at dt", "at dt/2", "at dt/4", "observed order"],
@@ -485,7 +488,7 @@ def _rechecks(rechecks: list[dict]) -> list[str]:
 def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, sens, failed,
                     figures, timings, quick, dt, peaks=(), rechecks=(), comfort=(),
                     step_ratios=(), step_flag=None, step_errors=None, ensemble=None,
-                    designs=()) -> str:
+                    designs=(), step_choice: str | None = None) -> str:
     """The text of ``report.md``.
 
     Parameters
@@ -515,6 +518,7 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
         (:func:`~maglev_ctrl.studies.paper._ensemble_summary`; None: one seed)
     designs : the lines of the section "Both designs side by side"
         (:func:`~maglev_ctrl.studies.paper_designs.side_by_side_markdown`; empty: one design)
+    step_choice : how dt was chosen (one clause), stated in the step-size section
     """
     L = _header(params, speeds, quick, dt, ensemble)
     L += step_warning(step_flag)
@@ -527,7 +531,7 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
     L += _mechanism(list(peaks))
     L += _comfort(list(comfort), tuned.magnet.voltage_limit_V)
     L += _sensitivity(sens)
-    L += _step_size(steps, dt, step_ratios, step_flag)
+    L += _step_size(steps, dt, step_ratios, step_flag, step_choice)
     L += _rechecks(list(rechecks))
     L += list(designs)
     L += _failed(failed)
