@@ -87,3 +87,32 @@ def test_excitation_speeds_and_fig7_peaks():
     assert peaks[220.0]["excitation"]["formula"] == "3 v/d = f_3"
     assert peaks[650.0]["excitation"]["formula"] == "1 v/d = f_3"
     assert peaks[470.0]["excitation"] is None
+
+
+def test_figure_changes_of_a_recheck():
+    """figure_changes: the largest relative change of each figure (its speed) and the mean,
+    over the common speeds, seeds averaged; a failed run (NaN) is left out."""
+    from maglev_ctrl.studies.paper import figure_changes
+
+    speeds, aero, seeds = [100.0, 200.0, 300.0], ["on", "off"], [1, 2]
+    base = np.ones((3, 2, 2))
+    var = base.copy()
+    var[1, :, :] = 1.1                          # +10 % at 200 km/h
+    var[2, 0, 0] = np.nan                       # a failed run at 300 km/h, aero on, seed 1
+    coords = dict(speed_kmh=speeds, aero=aero, seed=seeds)
+    dims = ("speed_kmh", "aero", "seed")
+
+    def mk(a):
+        return xr.Dataset({"a_v_max": (dims, a), "a_mid_max_departure": (dims, 2 * a)},
+                          coords=coords)
+
+    rows = figure_changes(mk(base), mk(var))
+    assert [(r["quantity"], r["aero"]) for r in rows] == [
+        ("a_v_max", "off"), ("a_v_max", "on"), ("a_mid_max_departure", "off"),
+        ("a_mid_max_departure", "on")]
+    for r in rows:
+        assert r["largest"] == pytest.approx(0.1) and r["at_kmh"] == 200.0
+    off = rows[0]
+    assert off["mean"] == pytest.approx(0.1 / 3)
+    on = rows[1]                                # 300 km/h: the mean of seed 2 alone (0)
+    assert on["mean"] == pytest.approx(0.1 / 3)

@@ -191,13 +191,36 @@ def _recheck(variant: prm.Parameters, ds: xr.Dataset, out: Path, *, quick: bool,
     base = {v["claim"]: v for v in claim_verdicts(base_ds, h0,
                                                    failures=base_failed, step_errors=step_errors)}
     rows = []
+    changes = figure_changes(base_ds, ds_var)
     for v in claim_verdicts(ds_var, h0, failures=var_failed, step_errors=step_errors):
         b = base[v["claim"]]
         rows.append(dict(claim=v["claim"], holds_base=b["holds"], holds_variant=v["holds"],
                          state_base=b["state"], state_variant=v["state"],
                          changed=b["state"] != v["state"], evidence_variant=v["evidence"],
                          reason_variant=v["reason"]))
-    return speeds.tolist(), rows, var_failed
+    return speeds.tolist(), rows, var_failed, changes
+
+
+def figure_changes(base: xr.Dataset, variant: xr.Dataset) -> list[dict]:
+    """How much a re-check moves each figure: per figure (a_v,max, girder a_max) and aero
+    setting, the relative change ``variant / base - 1`` at the common speeds and seeds
+    (runs that failed in either left out): the largest in magnitude, its speed (km/h), and
+    the mean."""
+    out = []
+    for var in ("a_v_max", "a_mid_max_departure"):
+        for aero in ("off", "on"):
+            b = base[var].sel(aero=aero)
+            r = (variant[var].sel(aero=aero).sel(speed_kmh=b.speed_kmh) / b - 1.0)
+            r = r.mean("seed") if "seed" in r.dims else r
+            vals = r.values.astype(float)
+            ok = np.isfinite(vals)
+            if not ok.any():
+                out.append(dict(quantity=var, aero=aero, largest=None, at_kmh=None, mean=None))
+                continue
+            k = int(np.nanargmax(np.where(ok, np.abs(vals), -1.0)))
+            out.append(dict(quantity=var, aero=aero, largest=float(vals[k]),
+                            at_kmh=float(r.speed_kmh.values[k]), mean=float(np.mean(vals[ok]))))
+    return out
 
 
 def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict:
@@ -205,11 +228,15 @@ def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict
     as :func:`_recheck`'s."""
     n = params.guideway.modes_per_span
     more = params.replace(**{"guideway.modes_per_span": n + 1})
-    speeds, rows, failed = _recheck(more, ds, out / "modal_check", part="modal check", **kw)
+    speeds, rows, failed, changes = _recheck(more, ds, out / "modal_check", part="modal check",
+                                             **kw)
     return dict(label=f"{n + 1} instead of {n} girder modes per span", folder="modal_check",
                 seed=int(params.irregularity.seed),
                 base=f"{n} modes", variant=f"{n + 1} modes", speeds_kmh=speeds, claims=rows,
-                failed=failed)
+                failed=failed, figure_changes=changes,
+                note=(f"mode {n + 1} has a node at midspan (sin({n + 1} pi/2) = 0): the "
+                      "girder a_max sees it only through the coupling; its modal convergence "
+                      "needs the next odd mode (docs/model.md s.9)") if (n + 1) % 2 == 0 else "")
 
 
 def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict | None:
@@ -218,12 +245,14 @@ def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> d
     limit = params.verdict.check_voltage_limit_V
     if not math.isfinite(limit) or limit >= params.magnet.voltage_limit_V:
         return None
-    speeds, rows, failed = _recheck(params.replace(**{"magnet.voltage_limit_V": limit}), ds,
-                                    out / "actuator_check", part="actuator check", **kw)
+    speeds, rows, failed, changes = _recheck(params.replace(**{"magnet.voltage_limit_V": limit}),
+                                             ds, out / "actuator_check", part="actuator check",
+                                             **kw)
     return dict(label=f"a {limit:g} V amplifier (coil voltage saturation, current >= 0, "
                       "anti-windup)", folder="actuator_check", base="ideal amplifier",
                 seed=int(params.irregularity.seed),
-                variant=f"{limit:g} V", speeds_kmh=speeds, claims=rows, failed=failed)
+                variant=f"{limit:g} V", speeds_kmh=speeds, claims=rows, failed=failed,
+                figure_changes=changes)
 
 
 def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],

@@ -472,8 +472,25 @@ def _recheck(r: dict) -> list[str]:
                 "undetermined" else "")] for x in r["claims"]]
     n = len(r.get("failed") or [])
     tail = [f"{n} runs of this re-check failed (listed under Failed runs).\n"] if n else []
-    return L + md_table(["claim", f"verdict ({r['base']})", f"verdict ({r['variant']})",
-                         "changed", f"evidence with {r['variant']}"], rows) + [""] + tail
+    return (L + md_table(["claim", f"verdict ({r['base']})", f"verdict ({r['variant']})",
+                          "changed", f"evidence with {r['variant']}"], rows) + [""]
+            + _figure_changes(r) + tail)
+
+
+def _figure_changes(r: dict) -> list[str]:
+    """How far the re-check moved the figures themselves (not only the verdicts)."""
+    ch = r.get("figure_changes") or []
+    if not ch:
+        return []
+    name = {"a_v_max": "car body a_v,max", "a_mid_max_departure": "girder a_max"}
+    rows = [[name[c["quantity"]], c["aero"],
+             "-" if c["largest"] is None else f"{c['largest']:+.2%} at {c['at_kmh']:g} km/h",
+             "-" if c["mean"] is None else f"{c['mean']:+.2%}"] for c in ch]
+    L = [f"The figures with {r['variant']} against {r['base']} (the same speeds and seed):\n"]
+    L += md_table(["figure", "aero", "largest change", "mean change"], rows) + [""]
+    if r.get("note"):
+        L.append(f"Note: {r['note']}.\n")
+    return L
 
 
 def _rechecks(rechecks: list[dict]) -> list[str]:
