@@ -5,7 +5,8 @@
 Prints the wall time of ``maglev_ctrl.robust_design`` on the preset -- the linearisations of
 the envelope, the optimisation (every pass and start), the amplifier finding and the
 voltage-comfort fronts, the exact margins of both designs at every point -- and of the
-nonlinear Z-N vs robust comparison runs, and the CPU time of the process (on 2 cores the
+nonlinear Z-N vs robust comparison runs (the Z-N runs the design made for its comfort
+targets are reused), and the CPU time of the process (on 2 cores the
 two differ when other work shares the machine). Figures are printed, not asserted (timings do
 not belong in tests); `maglev-ctrl design` adds writing the report (about 2 s).
 """
@@ -34,7 +35,8 @@ def main() -> None:
     for k, v in d.timings.items():
         print(f"  {k}: {v:.1f} s")
     if not args.no_check:
-        rows = mc.nonlinear_comparison(params, {"zn": d.reference, "robust": d.gains})
+        rows = mc.nonlinear_comparison(params, {"zn": d.reference, "robust": d.gains},
+                                       known=d.comfort.get("reference_runs", ()))
         t2 = time.perf_counter()
         print(f"nonlinear comparison ({len(rows)} runs): {t2 - t1:.1f} s")
         print(f"total: {t2 - t0:.1f} s wall, {time.process_time() - c0:.1f} s CPU")

@@ -21,7 +21,7 @@ from maglev_ctrl.design.robust_design import single_threaded_blas
 
 ZN = {"kp": 56.25, "ki": 8165.0, "gap_gain": 1.51e4, "gap_rate_gain": 1.12e3}
 #: the gains `maglev-ctrl design` finds on the preset (docs/design.md, s.2)
-ROBUST = {"kp": 7.9247, "ki": 148.22, "gap_gain": 5295.9, "gap_rate_gain": 80.947}
+ROBUST = {"kp": 7.121, "ki": 126.60, "gap_gain": 5295.9, "gap_rate_gain": 130.21}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -221,3 +221,59 @@ def test_robust_gains_stay_stable_off_the_design_grid():
         mre, _ = env.coupled_max_real(env.design_plant(model, float(v), float(s), ROBUST),
                                       ROBUST)
         assert mre < 0, (v, s, mre)
+
+
+def test_comfort_rows_gradient_is_the_central_difference(setup):
+    """The per-speed comfort rows (1 - y_v / t_v, no row where t_v is not finite) and their
+    AD Jacobian against central differences; stack_rows puts them after the voltage rows."""
+    _, _, _, obj = setup
+    y0 = obj.rms(np.zeros(4))[0]
+    rows = rb.comfort_rows(obj, [0.9 * y0[0], math.nan])
+    theta = np.log([0.3, 0.1, 0.9, 0.2])
+    c, J = rows(theta)
+    assert c.shape == (1,) and J.shape == (1, 4)
+    assert rows(np.zeros(4))[0][0] == pytest.approx(1 - 1 / 0.9)     # violated at Z-N
+    h = 1e-5
+    fd = np.array([(rows(theta + h * e)[0] - rows(theta - h * e)[0]) / (2 * h)
+                   for e in np.eye(4)]).T
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
+    both = rb.stack_rows(lambda t: obj.voltage_rows(t, 110.0), None, rows)
+    cb, Jb = both(theta)
+    np.testing.assert_allclose(cb[-1:], c)
+    np.testing.assert_allclose(Jb[-1:], J)
+    assert cb.shape == (3,) and Jb.shape == (3, 4)
+    assert rb.stack_rows(None, None) is None
+
+
+def test_comfort_targets_follow_the_calibration_and_the_floors():
+    """robust_design._Comfort: target = (1 - margin) kappa x Z-N's nonlinear ISO rms, none
+    where Z-N's run did not complete or before a calibration, and an unattainable speed's
+    row at its floor + FLOOR_SLACK (a floor below the target changes nothing)."""
+    from maglev_ctrl.design import robust_design as rd
+
+    runs = [{"speed_kmh": 20.0, "iso2631_awz_rms_m_s2": 0.003, "completed": True},
+            {"speed_kmh": 100.0, "iso2631_awz_rms_m_s2": 0.013, "completed": True},
+            {"speed_kmh": 300.0, "iso2631_awz_rms_m_s2": None, "completed": False}]
+    c = rd._Comfort(mc.paper(), 1, [20.0, 100.0, 300.0], runs)
+    assert np.all(np.isnan(c.targets())) and c.rows(None) is None
+    c.kappa = np.array([1.15, 1.07, 1.2])
+    t = c.targets()
+    m = rb.COMFORT_MARGIN
+    np.testing.assert_allclose(t[:2], [(1 - m) * 1.15 * 0.003, (1 - m) * 1.07 * 0.013])
+    assert math.isnan(t[2])
+    c.floor[:2] = [0.004, 0.001]
+    t = c.targets()
+    assert t[0] == pytest.approx(0.004 * (1 + rd.FLOOR_SLACK))
+    assert t[1] == pytest.approx((1 - m) * 1.07 * 0.013)
+
+
+def test_nonlinear_comparison_reuses_known_runs():
+    """Rows already run (the design's Z-N runs) are returned as they are, in order, and no
+    model is built for them."""
+    from maglev_ctrl.design.robust_design import nonlinear_comparison
+
+    known = [{"speed_kmh": v, "design": n, "tag": f"{n}{v:g}"} for v in (20.0, 100.0)
+             for n in ("zn", "robust")]
+    rows = nonlinear_comparison(mc.paper(), {"zn": ZN, "robust": ROBUST},
+                                speeds_kmh=(20, 100), known=known)
+    assert [r["tag"] for r in rows] == ["zn20", "robust20", "zn100", "robust100"]

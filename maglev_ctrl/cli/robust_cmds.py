@@ -44,7 +44,8 @@ def cmd_design(args) -> int:
                       front=args.front, progress=progress)
     if not args.no_check:
         d.comparison = nonlinear_comparison(params, {"zn": d.reference, "robust": d.gains},
-                                            progress=progress)
+                                            progress=progress,
+                                            known=d.comfort.get("reference_runs", ()))
     write_design(d, out)
     g = d.gains
     print(f"robust gains: Kp = {g['kp']:.5g} V m/A, Ki = {g['ki']:.5g} V m/(A s), g_h = "
@@ -61,6 +62,14 @@ def cmd_design(args) -> int:
         print(f"  amplifier: surrogate voltage rms <= {v['cap_V']:.4g} V ({v['limit_V']:g} V / "
               f"{v['sigma']:g}): {'met' if v['met'] else 'NOT MET'} (largest "
               f"{worst['voltage_rms_V']:.4g} V at {worst['speed_kmh']:g} km/h)")
+    rows = d.comfort.get("per_speed", [])
+    if rows:
+        bad = [r for r in rows if not r["attainable"]]
+        print("  comfort rows (surrogate <= Z-N's nonlinear ISO rms, calibrated): " + (
+            "met at every speed" if not bad else "not attainable at " + ", ".join(
+                f"{r['speed_kmh']:g} km/h (floor about {r['floor_nonlinear_estimate']:.4g} vs "
+                f"Z-N {r['zn_nonlinear']:.4g} m/s^2)" if r["floor_nonlinear_estimate"]
+                else f"{r['speed_kmh']:g} km/h" for r in bad)))
     print(f"  wrote {out / 'design.json'} and {out / 'design_report.md'}")
     if path is not None:
         prm.save(d.designed_params(), path)

@@ -43,14 +43,17 @@ from .robust_constraints import Constraints
 
 __all__ = [
     "A_REF",
+    "COMFORT_MARGIN",
     "OBJECTIVES",
     "RHO_V",
     "V_REF_FRACTION",
     "Constraints",
     "Objective",
     "OptimiserResult",
+    "comfort_rows",
     "default_starts",
     "optimise",
+    "stack_rows",
 ]
 
 OBJECTIVES = ("comfort", "gap")
@@ -61,6 +64,10 @@ A_REF = {"comfort": 0.1, "gap": 1e-3}
 V_REF_FRACTION = 0.25
 #: weight of the voltage term (dimensionless, on the normalised voltage rms squared)
 RHO_V = 1.0
+#: the per-speed comfort rows hold the surrogate this fraction below its target (the spread
+#: of the surrogate-to-nonlinear ratio over the designs measured: 0.5 % at 100 km/h, 2 % at
+#: 20 km/h; docs/design.md, s.1)
+COMFORT_MARGIN = 0.01
 
 
 def _disturbance_responses(dp: DesignPlant, omega: np.ndarray, wv: np.ndarray) -> dict:
@@ -310,6 +317,35 @@ class Objective:
                 for v, a, b in zip(self.speeds, y, u, strict=True)]
 
 
+def comfort_rows(obj: Objective, targets):
+    """``theta -> (c, dc/dtheta)``: the per-speed comfort requirement ``y_v <= t_v`` as rows
+    ``1 - y_v / t_v`` at each speed of ``obj`` whose target ``t_v`` (the output's units) is
+    finite (the others have no row)."""
+    t = np.asarray(targets, float)
+    ok = np.isfinite(t)
+
+    def rows(theta):
+        y, _, Jy, _ = obj.rms(theta)
+        return 1.0 - y[ok] / t[ok], -Jy[ok] / t[ok, None]
+
+    return rows
+
+
+def stack_rows(*fns):
+    """The rows of every ``theta -> (c, dc/dtheta)`` of ``fns`` (None ones left out), one
+    after the other; None when there are none."""
+    fns = [f for f in fns if f is not None]
+    if not fns:
+        return None
+
+    def rows(theta):
+        got = [f(theta) for f in fns]
+        return (np.concatenate([g[0] for g in got]),
+                np.vstack([np.reshape(g[1], (-1, 4)) for g in got]))
+
+    return rows
+
+
 # ------------------------------------------------------------------------------------------
 #: the deterministic starts, factors on the reference (Z-N) gains (kp, ki, g_h, g_d): a
 #: lower-bandwidth loop with a softer gap-rate reference, and a soft levitation (g_h 0.4 x
@@ -354,10 +390,12 @@ class OptimiserResult:
 
 
 def restore(rows, theta0: np.ndarray, *, target: float = 0.02,
-            maxiter: int = 60) -> np.ndarray:
+            maxiter: int = 60, stop_at: float | None = None) -> np.ndarray:
     """Phase 1: from ``theta0``, a theta that makes every surrogate constraint
     (``rows(theta) -> (c, dc/dtheta)``) >= ``target`` if SLSQP finds one (maximises the
-    smallest constraint, capped at ``target``); ``theta0`` itself when it is feasible."""
+    smallest constraint, capped at ``target``); ``theta0`` itself when it is feasible.
+    ``stop_at``: stop at the first iterate whose smallest row reaches it (a comfort row at
+    its floor cannot reach ``target``: without it the phase spent 68 s of a 70 s run)."""
     from scipy.optimize import minimize
 
     theta0 = np.clip(np.asarray(theta0, float), *THETA_BOUNDS)
@@ -372,7 +410,11 @@ def restore(rows, theta0: np.ndarray, *, target: float = 0.02,
         J = rows(z[:4])[1]
         return np.hstack([J, -np.ones((J.shape[0], 1))])
 
-    res = minimize(lambda z: -z[4], np.r_[theta0, c0.min()],
+    def halt(z):
+        if stop_at is not None and rows(np.clip(z[:4], *THETA_BOUNDS))[0].min() >= stop_at:
+            raise StopIteration
+
+    res = minimize(lambda z: -z[4], np.r_[theta0, c0.min()], callback=halt,
                    jac=lambda z: np.r_[np.zeros(4), -1.0], method="SLSQP",
                    bounds=[THETA_BOUNDS] * 4 + [(None, target)],
                    constraints=[{"type": "ineq", "fun": cons, "jac": jac}],
@@ -402,11 +444,15 @@ def _select(slack: np.ndarray, active=()) -> list[int]:
 
 def optimise(objective, constraints, theta0: np.ndarray, *, start: str = "",
              maxiter: int = 40, extra=None, max_rounds: int = 6,
-             ftol: float = 1e-9) -> OptimiserResult:
+             ftol: float = 1e-9, restore_target: float = 0.02,
+             restore_stop: float | None = None) -> OptimiserResult:
     """SLSQP from ``theta0``: minimise the objective (scaled by its value at the start)
     subject to the surrogate constraints ``c(theta) >= 0``, the ``extra`` rows
     (``theta -> (c, dc/dtheta)``, e.g. the voltage requirement) and ``THETA_BOUNDS``
-    (``ftol``: SLSQP's tolerance on the scaled objective).
+    (``ftol``: SLSQP's tolerance on the scaled objective; ``restore_target``: the smallest row
+    the feasibility phase aims at, below the largest any row can reach: a comfort row held
+    at its floor + 1 % cannot reach 0.02, and the phase would spend its 60 iterations on it;
+    ``restore_stop``: the phase stops at the first iterate whose smallest row reaches it).
 
     Active set: SLSQP sees the points whose smallest row is below ``ACTIVE_SLACK``; after it,
     every point is checked and the ones it violates (and any now near their bounds) join;
@@ -419,7 +465,7 @@ def optimise(objective, constraints, theta0: np.ndarray, *, start: str = "",
     hist, nit, res = [], 0, None
     for rnd in range(1, max_rounds + 1):
         rows = _rows_of(constraints, active, extra)
-        theta = restore(rows, theta)
+        theta = restore(rows, theta, target=restore_target, stop_at=restore_stop)
         scale = 1.0 / max(objective.value(theta), 1e-300)
 
         def f(th, rows=rows, scale=scale):

@@ -26,9 +26,17 @@ from .envelope import (
     evaluate,
     gains_of,
 )
-from .robust import OBJECTIVES, Objective, default_starts, optimise
+from .robust import (
+    COMFORT_MARGIN,
+    OBJECTIVES,
+    Objective,
+    comfort_rows,
+    default_starts,
+    optimise,
+    stack_rows,
+)
 from .robust_constraints import STEADY_GAP_OFFSET_M, Constraints
-from .robust_front import pareto_front, passive_response, voltage_floor
+from .robust_front import _Part, pareto_front, passive_response, voltage_floor
 from .robust_result import RobustDesign, summarise_constraints
 
 __all__ = [
@@ -47,10 +55,18 @@ COMPARISON_SPEEDS_KMH = (20.0, 100.0, 300.0, 500.0, 700.0)
 #: the speeds of the voltage-comfort front (km/h)
 FRONT_SPEEDS_KMH = (300.0, 700.0)
 #: the amplifier requirement: surrogate voltage rms <= limit / VOLTAGE_SIGMA at every
-#: objective speed. Calibrated on nonlinear runs without a limit (docs/design.md, s.2): the
-#: peak is 3.5-4.1 and the level exceeded 1 % of the time 3.1-3.2 times the rms, and the
-#: surrogate's rms is 4-13 % above the runs'
-VOLTAGE_SIGMA = 4.0
+#: objective speed, set for issue 11's acceptance (saturated at most 1 % of the time).
+#: Calibrated on nonlinear runs (docs/design.md, s.2): without a limit the level exceeded 1 %
+#: of the time is 3.1-3.2 times the rms and the surrogate's rms is 4-13 % above the runs'
+#: (1 % at about 143 V); with the 440 V amplifier, gains capped at 120 / 130 / 140 / 150 /
+#: 160 V saturate 0 / 0.1 / 0.7 / 1.2 / 1.9 % of the time at 700 km/h. 3.3 (133 V) keeps
+#: a margin of 2 or more on that fraction (the first version: 4, 110 V)
+VOLTAGE_SIGMA = 3.3
+#: a speed whose comfort requirement cannot be met keeps its row this fraction above the
+#: smallest surrogate value the structure reaches there (its floor)
+FLOOR_SLACK = 0.01
+#: the feasibility phase with comfort rows: aim at half the floor's slack, stop once feasible
+_COMFORT_RESTORE = {"restore_target": FLOOR_SLACK / 2, "restore_stop": 0.0}
 #: the voltage weight of the fall-back design when the amplifier requirement cannot be met
 FALLBACK_RHO_V = 100.0
 
@@ -106,6 +122,7 @@ class _Settings:
     voltage_sigma: float
     max_passes: int
     front: bool
+    comfort: bool = True
 
     @property
     def cap_V(self) -> float:
@@ -139,7 +156,7 @@ def robust_design(params: prm.Parameters, *, objective: str = "comfort",
                   max_gap_offset_m: float = STEADY_GAP_OFFSET_M,
                   voltage_sigma: float = VOLTAGE_SIGMA,
                   objective_speeds_kmh=COMPARISON_SPEEDS_KMH, front: bool = True,
-                  progress=None) -> RobustDesign:
+                  comfort_rows: bool = True, progress=None) -> RobustDesign:
     """The robust design of the controller of ``params`` (module docstring, docs/design.md).
 
     ``speeds_kmh``: the envelope's speeds; ``positions``: frozen positions over a girder;
@@ -150,7 +167,9 @@ def robust_design(params: prm.Parameters, *, objective: str = "comfort",
     rms <= ``verdict.check_voltage_limit_V / voltage_sigma`` at every objective speed
     (``objective_speeds_kmh`` and the envelope's speeds > 0); ``front``: compute the
     voltage-output fronts at :data:`FRONT_SPEEDS_KMH` (always when the requirement is not
-    met)."""
+    met); ``comfort_rows``: the per-speed comfort requirement (surrogate at most the Z-N
+    gains' nonlinear ISO rms at each objective speed, :class:`_Comfort`; comfort objective
+    only)."""
     speeds, obj_speeds = _check(objective, speeds_kmh, objective_speeds_kmh, max_gap_offset_m,
                                 voltage_sigma)
     c = params.controller
@@ -160,7 +179,8 @@ def robust_design(params: prm.Parameters, *, objective: str = "comfort",
                           "must all be > 0 (the design works on their logarithms)",
                           argument="params")
     st = _Settings(objective, speeds, positions, obj_speeds, float(max_gap_offset_m),
-                   params.verdict.check_voltage_limit_V, float(voltage_sigma), max_passes, front)
+                   params.verdict.check_voltage_limit_V, float(voltage_sigma), max_passes, front,
+                   bool(comfort_rows) and objective == "comfort")
     step = progress or (lambda msg: None)
     with single_threaded_blas():
         return _design(params, ref, st, extra_modes, dict(starts or default_starts()), step)
@@ -170,7 +190,14 @@ def _design(params, ref, st: _Settings, extra_modes, starts, step) -> RobustDesi
     t_all = time.perf_counter()
     timings = {"linearisations_s": 0.0, "optimisation_s": 0.0}
     model = envelope_model(Model(params), extra_modes)
-    found = _search(model, params, ref, st, starts, step, timings)
+    comfort = None
+    if st.comfort:
+        step("nonlinear runs of the reference (Z-N) gains: the comfort targets")
+        t0 = time.perf_counter()
+        comfort = _Comfort(params, extra_modes, st.objective_speeds, nonlinear_comparison(
+            params, {"zn": ref}, speeds_kmh=st.objective_speeds, extra_modes=extra_modes))
+        timings["nonlinear_runs_s"] = time.perf_counter() - t0
+    found = _search(model, params, ref, st, starts, step, timings, comfort)
     g, obj = found["gains"], found["objective"]
     t0 = time.perf_counter()
     voltage = _voltage_finding(model, params, st, found, step)
@@ -205,7 +232,8 @@ def _design(params, ref, st: _Settings, extra_modes, starts, step) -> RobustDesi
     return RobustDesign(params, g, ref, st.kind, st.speeds, st.positions, model.layout.n_modes,
                         env_rb, env_ref, summarise_constraints(env_rb, tau, offset, bounds),
                         summarise_constraints(env_ref, tau, offset_ref, bounds), summary,
-                        found["runs"], found["passes"], voltage, front, timings)
+                        found["runs"], found["passes"], voltage, front, timings,
+                        comfort=({} if comfort is None else comfort.summary(obj, g)))
 
 
 def _plants(model, g, st: _Settings):
@@ -232,11 +260,82 @@ def _voltage_rows(obj, st: _Settings):
     return lambda th: obj.voltage_rows(th, st.cap_V)
 
 
-def _search(model, params, ref, st: _Settings, starts, step, timings) -> dict:
+class _Comfort:
+    """The per-speed comfort requirement (docs/design.md, s.1): at each objective speed the
+    surrogate ``y_v <= (1 - COMFORT_MARGIN) kappa_v z_v``, ``z_v`` the Z-N gains' nonlinear
+    ISO rms there (no row where that run did not complete), ``kappa_v`` the surrogate over
+    the nonlinear ISO rms of the current gains (their own runs before each pass after the
+    first: the surrogate's error at that speed, 0.86-0.88 at 20 km/h, 0.93 at 100 km/h
+    measured). A speed the structure cannot meet with the other constraints (the smallest
+    surrogate it reaches there, its *floor*, is above the target) keeps its row at
+    ``floor (1 + FLOOR_SLACK)``: as close to Z-N as the structure gets."""
+
+    def __init__(self, params, extra_modes, speeds, zn_runs):
+        by = {r["speed_kmh"]: r for r in zn_runs}
+        self.params, self.extra_modes, self.speeds = params, extra_modes, list(speeds)
+        self.zn_runs = zn_runs
+        self.zn = np.array([by[v]["iso2631_awz_rms_m_s2"] if by[v]["completed"] else math.nan
+                            for v in self.speeds])
+        self.kappa = np.full(len(self.speeds), math.nan)
+        self.floor = np.full(len(self.speeds), math.nan)
+        self.calibrations: list = []
+
+    def calibrate(self, obj, g, step) -> None:
+        step("nonlinear runs of the current gains: the surrogate's calibration")
+        runs = nonlinear_comparison(self.params, {"candidate": g}, speeds_kmh=self.speeds,
+                                    extra_modes=self.extra_modes)
+        y = np.array([p["output_rms"] for p in obj.per_speed(g)])
+        nl = np.array([r["iso2631_awz_rms_m_s2"] if r["completed"] else math.nan for r in runs])
+        self.kappa = y / nl
+        self.calibrations.append({"gains": dict(g), "surrogate": y.tolist(),
+                                  "nonlinear": nl.tolist(), "kappa": self.kappa.tolist(),
+                                  "saturated": [r["saturated_fraction"] for r in runs]})
+
+    def targets(self) -> np.ndarray:
+        """The rows' targets (surrogate units; NaN: no row)."""
+        t = (1 - COMFORT_MARGIN) * self.kappa * self.zn
+        return np.where(np.isfinite(self.floor), np.fmax(t, self.floor * (1 + FLOOR_SLACK)), t)
+
+    def rows(self, obj):
+        return None if np.all(np.isnan(self.kappa)) else comfort_rows(obj, self.targets())
+
+    def relax(self, obj, cons, theta, vrows, step, floor=None) -> None:
+        """The floor of every speed whose row ``theta`` violates (SLSQP on that speed's
+        surrogate alone, the hard and amplifier constraints met), or ``floor`` there."""
+        y = obj.rms(theta)[0]
+        for i in np.nonzero(np.isfinite(self.targets()) & (y > self.targets()))[0]:
+            if floor is not None:
+                self.floor[i] = floor
+                continue
+            step(f"comfort floor at {self.speeds[i]:g} km/h")
+            r = optimise(_Part(obj, i, "y", obj.a_ref[i]), cons, theta, extra=vrows,
+                         start=f"comfort floor {self.speeds[i]:g} km/h")
+            self.floor[i] = float(obj.rms(r.theta)[0][i]) if r.feasible else math.inf
+
+    def summary(self, obj, g) -> dict:
+        y, t = [p["output_rms"] for p in obj.per_speed(g)], self.targets()
+        rows = []
+        for i, v in enumerate(self.speeds):
+            unmet = bool(np.isfinite(self.floor[i]))
+            rows.append({"speed_kmh": v, "zn_nonlinear": _num(self.zn[i]),
+                         "kappa": _num(self.kappa[i]), "target_surrogate": _num(t[i]),
+                         "surrogate": y[i], "attainable": not unmet,
+                         "floor_surrogate": _num(self.floor[i]),
+                         "floor_nonlinear_estimate": _num(self.floor[i] / self.kappa[i])})
+        return {"margin": COMFORT_MARGIN, "floor_slack": FLOOR_SLACK, "per_speed": rows,
+                "calibrations": self.calibrations, "reference_runs": self.zn_runs}
+
+
+def _num(x) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _search(model, params, ref, st: _Settings, starts, step, timings, comfort=None) -> dict:
     """The passes: linearise about the trim of the current gains, optimise from each start
     (then from the best), until the gains settle. When the amplifier requirement cannot be
     met with the others, the voltage-weighted fall-back design takes over (that pass and the
-    following ones)."""
+    following ones). ``comfort`` (:class:`_Comfort`): its rows join from the second pass,
+    calibrated on the nonlinear runs of the current gains before each pass."""
     g, results, theta, a_ref, fallback = dict(ref), [], None, None, None
     todo = dict(starts)
     for n_pass in range(1, st.max_passes + 1):
@@ -248,17 +347,32 @@ def _search(model, params, ref, st: _Settings, starts, step, timings) -> dict:
         obj = _objective(model, params, ref, st, plants, a_ref)
         a_ref = obj.a_ref                       # Z-N's surrogate on the first pass' trim
         timings["linearisations_s"] += time.perf_counter() - t0
+        if comfort is not None and fallback is None and n_pass > 1:
+            t0 = time.perf_counter()
+            comfort.calibrate(obj, g, step)
+            timings["nonlinear_runs_s"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         if fallback is not None:
             obj.set_reference(a_ref, rho_v=fallback)
-        rows = None if fallback is not None else _voltage_rows(obj, st)
-        runs = []
-        for name, th0 in todo.items():
-            step(f"pass {n_pass}: optimising from {name}")
-            runs.append(optimise(obj, cons, th0, start=name, extra=rows))
-        best = min(runs, key=lambda r: (not r.feasible, r.objective if r.feasible
-                                        else -r.min_constraint))
-        if not best.feasible and rows is not None:
+        vrows = None if fallback is not None else _voltage_rows(obj, st)
+        crows = None if comfort is None or fallback is not None else comfort.rows(obj)
+        rk = {} if crows is None else _COMFORT_RESTORE
+        runs = [optimise(obj, cons, th0, start=name, extra=stack_rows(vrows, crows), **rk)
+                for name, th0 in _announce(todo, n_pass, step)]
+        best = _best(runs)
+        if not best.feasible and crows is not None:
+            comfort.relax(obj, cons, best.theta, vrows, step)
+            runs.append(optimise(obj, cons, best.theta, start=f"pass {n_pass}, comfort floors",
+                                 extra=stack_rows(vrows, comfort.rows(obj)),
+                                 **_COMFORT_RESTORE))
+            best = _best(runs)
+            if not best.feasible:           # the floors conflict: no row where violated
+                comfort.relax(obj, cons, best.theta, None, step, floor=math.inf)
+                runs.append(optimise(obj, cons, best.theta, start=f"pass {n_pass}, rows dropped",
+                                     extra=stack_rows(vrows, comfort.rows(obj)),
+                                     **_COMFORT_RESTORE))
+                best = _best(runs)
+        if not best.feasible and vrows is not None:
             step(f"pass {n_pass}: the amplifier requirement is not met: voltage-weighted design")
             obj.set_reference(a_ref, rho_v=FALLBACK_RHO_V)
             alt = optimise(obj, cons, best.theta, start=f"fall-back (rho_V {FALLBACK_RHO_V:g})")
@@ -271,12 +385,23 @@ def _search(model, params, ref, st: _Settings, starts, step, timings) -> dict:
         results += runs
         moved = theta is None or np.max(np.abs(best.theta - theta)) > 1e-3
         theta, g = best.theta, obj.gains(best.theta)
-        if not moved:
+        if not moved and (comfort is None or n_pass > 1):
             break
         todo = {f"pass {n_pass + 1} (best of pass {n_pass})": best.theta}
     return {"gains": g, "theta": theta, "objective": obj, "constraints": cons,
             "runs": results, "passes": n_pass, "fallback": fallback, "best": best,
             "a_ref": a_ref}
+
+
+def _announce(todo: dict, n_pass: int, step):
+    for name, th0 in todo.items():
+        step(f"pass {n_pass}: optimising from {name}")
+        yield name, th0
+
+
+def _best(runs):
+    return min(runs, key=lambda r: (not r.feasible, r.objective if r.feasible
+                                    else -r.min_constraint))
 
 
 def _voltage_finding(model, params, st: _Settings, found, step) -> dict:
@@ -291,7 +416,9 @@ def _voltage_finding(model, params, st: _Settings, found, step) -> dict:
            "met": all(r["met"] for r in rows), "per_speed": rows,
            "fallback_rho_v": found["fallback"],
            "calibration": "nonlinear runs without a limit: peak 3.5-4.1 x rms, level exceeded "
-                          "1 % of the time 3.1-3.2 x rms; surrogate rms 4-13 % above the runs'"}
+                          "1 % of the time 3.1-3.2 x rms; surrogate rms 4-13 % above the "
+                          "runs'; with the 440 V amplifier, gains at 130 / 140 / 150 V "
+                          "saturate 0.1 / 0.7 / 1.2 % of the time at 700 km/h"}
     plants = _approach(model, g, st.objective_speeds)
     for r, plant in zip(rows, plants, strict=True):
         if not r["met"]:
@@ -390,20 +517,27 @@ def _fmt(g: dict) -> str:
 
 def nonlinear_comparison(params: prm.Parameters, designs: dict, *,
                          speeds_kmh=COMPARISON_SPEEDS_KMH, extra_modes: int = 1,
-                         progress=None) -> list[dict]:
+                         progress=None, known=()) -> list[dict]:
     """Each design (name -> gains) through the nonlinear model at each speed: the envelope's
     girder modes (the model's + ``extra_modes``), the amplifier of
     ``verdict.check_voltage_limit_V``, irregularity and aero as in ``params``. One row per
     speed and design: gap range, a_v,max, ISO 2631-1 weighted rms, Sperling Wz, peak
-    voltage, saturated fraction, contact, completed."""
+    voltage, saturated fraction, contact, completed. ``known``: rows already run (the same
+    parameters; e.g. ``RobustDesign.comfort["reference_runs"]``), reused by speed and
+    design name."""
     from ..solvers.simulate import simulate
 
     P = params.replace(**{"guideway.modes_per_span": params.guideway.modes_per_span + extra_modes,
                           "magnet.voltage_limit_V": params.verdict.check_voltage_limit_V})
-    model = Model(P)
+    have = {(r["speed_kmh"], r["design"]): r for r in known}
+    model = None
     rows = []
     for v in speeds_kmh:
         for name, g in designs.items():
+            if (float(v), name) in have:
+                rows.append(have[(float(v), name)])
+                continue
+            model = model or Model(P)
             if progress:
                 progress(f"nonlinear run, {name} at {v:g} km/h")
             run = simulate(model, float(v), gains=gains_of(g))

@@ -20,6 +20,14 @@ from .envelope import (
     loop_gain,
     open_loop_responses,
 )
+from .loop_plots import (
+    LoopView,
+    bode_axes,
+    crossover_phases,
+    margin_text,
+    nyquist_figure,
+    track_loci,
+)
 from .robust_result import RobustDesign
 
 __all__ = ["report_markdown", "write"]
@@ -42,54 +50,76 @@ def _worst(d: RobustDesign):
     return min(d.envelope, key=lambda p: p.disk_margin_multi)
 
 
+def _bound(d: RobustDesign, name: str) -> float | None:
+    """The bound of the hard constraint ``name`` (None: not among the constraints)."""
+    return next((c["bound"] for c in d.constraints if c["name"] == name), None)
+
+
 def _loop_figures(d: RobustDesign, folder: Path) -> list[str]:
-    """Bode (sigma of L, S) and Nyquist (characteristic loci) at the worst point."""
+    """Bode (characteristic loci of L with the margins marked, sigma_max(S) with the Ms
+    bound) and Nyquist (the loci, the encirclements of -1, the critical disk) at the worst
+    point (:mod:`~maglev_ctrl.design.loop_plots` draws both as in the tuning sheet)."""
     from ..physics.model import Model
 
     w = _worst(d)
     model = envelope_model(Model(d.params), d.modes_per_span - d.params.guideway.modes_per_span)
     dp = design_plant(model, w.speed_kmh, w.position, d.gains)
-    omega = design_grid([dp], n=3000, lo=1e-1, hi=1e5)
+    # from 1e-3 rad/s: the encirclement count needs the integrators' asymptote (loop_plots)
+    omega = design_grid([dp], n=3000, lo=1e-3, hi=1e5)
     L = loop_gain(open_loop_responses(dp, omega), omega, d.gains)
     S = np.linalg.inv(np.eye(dp.K)[None] + L)
+    loci = np.linalg.eigvals(L)
+    ol = np.linalg.eigvals(dp.A)
+    view = LoopView(omega, loci, w.gm_lower, w.gm_upper, w.pm_deg, w.delay_margin_s,
+                    _distinct_sorted(c[0] for c in crossover_phases(omega, track_loci(loci))),
+                    int(np.sum((ol.real > 1e-9) & (np.abs(ol) >= 1e-9))),
+                    (dp.K if d.gains["ki"] else 0) + int(np.sum(np.abs(ol) < 1e-9)))
+    where = (f"robust design at the worst envelope point, {w.speed_kmh:g} km/h, "
+             f"{'approach' if w.position is None else f'x/L = {w.position:.3g}'}")
     plt = pyplot()
-    fig, ax = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    sv = np.linalg.svd(L, compute_uv=False)
-    ax[0].loglog(omega, sv[:, 0], label="sigma_max(L)")
-    ax[0].loglog(omega, sv[:, -1], label="sigma_min(L)")
-    ax[0].axhline(1.0, color="k", lw=0.5)
-    for wc in (w.worst_omega_rad_s,):
-        ax[0].axvline(wc, color="r", ls=":", label="smallest disk margin")
-    ax[0].legend()
+    fig, ax = plt.subplots(3, 1, figsize=(9, 10), sharex=True,
+                           gridspec_kw=dict(height_ratios=[3, 2.4, 1.6]))
+    bode_axes(ax[0], ax[1], view)
+    ax[0].set_title(f"Bode: characteristic loci of L = -C P, {where}\n{margin_text(view)}",
+                    fontsize=9)
+    ax[1].set_xlabel("")
     ss = np.linalg.svd(S, compute_uv=False)[:, 0]
-    ax[1].loglog(omega, ss, label="sigma_max(S)")
-    ax[1].axhline(1.6, color="r", ls="--", label="Ms bound 1.6")
-    ax[1].set_xlabel("omega (rad/s)")
-    ax[1].legend()
-    ax[0].set_title(f"robust design at {w.speed_kmh:g} km/h, "
-                    f"{'approach' if w.position is None else f'x/L = {w.position:.3g}'}: "
-                    f"PM {fmt(w.pm_deg, '.3g')} deg, DM {fmt(w.delay_margin_s, '.3g', 1e3)} ms")
+    f = omega / (2 * math.pi)
+    ax[2].loglog(f, ss, label=f"sigma_max(S), S = (I + L)^-1: peak Ms = {fmt(w.ms, '.3g')}")
+    ms = _bound(d, "ms")
+    if ms is not None:
+        ax[2].axhline(ms, color="r", ls="--", label=f"Ms bound {ms:g}")
+    ax[2].axvline(w.worst_omega_rad_s / (2 * math.pi), color="m", ls=":",
+                  label=f"smallest disk margin (all magnets) {fmt(w.disk_margin_multi, '.3f')} at "
+                        f"{fmt(w.worst_omega_rad_s / (2 * math.pi), '.3g')} Hz")
+    ax[2].set_xlabel("frequency f = w / 2 pi (Hz)")
+    ax[2].set_ylabel("sigma_max(S) (-)")
+    ax[2].grid(True, lw=0.3)
+    ax[2].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
     names = [save_figure(fig, folder, "bode_worst.png")]
-    fig, ax = plt.subplots(figsize=(7, 7))
-    loci = np.array([np.linalg.eigvals(m) for m in L])
-    for j in range(loci.shape[1]):
-        ax.plot(loci[:, j].real, loci[:, j].imag, lw=0.8)
-    t = np.linspace(0, 2 * math.pi, 400)
-    a = d.constraints[2]["bound"]
-    lo, hi = disk_gain_range(a)
-    # the critical points -1/f of every factor f in the disk: real intercepts -1/lo, -1/hi
-    c, rad = -(1 / lo + 1 / hi) / 2, (1 / lo - 1 / hi) / 2
-    ax.plot(c + rad * np.cos(t), rad * np.sin(t), "r--",
-            label=f"critical disk of alpha = {a:g} (gains {lo:.2g}-{hi:.2g})")
-    ax.plot([-1], [0], "k+")
-    ax.plot(np.cos(t), np.sin(t), "k:", lw=0.5)
-    ax.set_xlim(-4, 2)
-    ax.set_ylim(-3, 3)
-    ax.set_aspect("equal")
-    ax.legend()
-    ax.set_title("characteristic loci of L(jw) at the worst point")
+    fig = nyquist_figure(view, f"Nyquist: characteristic loci of L = -C P, {where}")
+    a = _bound(d, "disk_margin_multi")
+    if a is not None:
+        zoom = fig.axes[1]
+        lo, hi = disk_gain_range(a)
+        # the critical points -1/f of every factor f in the disk: real intercepts -1/lo, -1/hi
+        c, rad = -(1 / lo + 1 / hi) / 2, (1 / lo - 1 / hi) / 2
+        t = np.linspace(0, 2 * math.pi, 400)
+        zoom.plot(c + rad * np.cos(t), rad * np.sin(t), "r--", lw=0.8,
+                  label=f"critical disk of alpha = {a:g} (gains {lo:.2g}-{hi:.2g})")
+        zoom.legend(fontsize=7, loc="lower left")
     names.append(save_figure(fig, folder, "nyquist_worst.png"))
     return names
+
+
+def _distinct_sorted(values, rel: float = 1e-6) -> list[float]:
+    """Sorted values with near-duplicates (relative ``rel``) merged."""
+    out: list[float] = []
+    for v in sorted(values):
+        if not out or abs(v - out[-1]) > rel * abs(v):
+            out.append(float(v))
+    return out
 
 
 def _envelope_table(points) -> list[str]:
@@ -165,6 +195,39 @@ def _voltage_section(d: RobustDesign) -> list[str]:
     return lines
 
 
+def _comfort_section(d: RobustDesign) -> list[str]:
+    """The per-speed comfort requirement: Z-N's nonlinear ISO rms, the surrogate's
+    calibration, the row's target, what the design reaches, and each unattainable speed's
+    floor (robust_design._Comfort)."""
+    c = d.comfort
+    if not c:
+        return []
+    bad = [r for r in c["per_speed"] if not r["attainable"]]
+    lines = ["", "## Comfort requirement per speed\n",
+             ("Row at each speed: surrogate ISO rms <= (1 - "
+              f"{c['margin']:g}) kappa x Z-N's nonlinear ISO rms, kappa = surrogate / nonlinear "
+              "of the design's own runs (its last calibration). "
+              + ("**Met at every speed.**" if not bad else "**Not attainable** with the other "
+                 "constraints at " + ", ".join(
+                     f"{r['speed_kmh']:g} km/h (the smallest surrogate this structure reaches "
+                     "there with the hard constraints and the amplifier requirement met is "
+                     f"{fmt(r['floor_surrogate'], '.4g')}, about "
+                     f"{fmt(r['floor_nonlinear_estimate'], '.4g')} m/s^2 nonlinear against Z-N's "
+                     f"{fmt(r['zn_nonlinear'], '.4g')}: "
+                     f"{fmt(100 * (r['floor_nonlinear_estimate'] / r['zn_nonlinear'] - 1), '.2g')}"
+                     " % above)" for r in bad if r["floor_nonlinear_estimate"])
+                 + "; the row is held at that floor + "
+                 f"{100 * c['floor_slack']:g} %: as close to Z-N as the structure gets.")
+              + "\n")]
+    lines += md_table(["km/h", "Z-N nonlinear ISO (m/s^2)", "kappa", "row target (surrogate)",
+                       "robust surrogate", "attainable", "floor (surrogate)"],
+                      [[fmt(r["speed_kmh"], "g"), fmt(r["zn_nonlinear"], ".4g"),
+                        fmt(r["kappa"], ".3f"), fmt(r["target_surrogate"], ".4g"),
+                        fmt(r["surrogate"], ".4g"), "yes" if r["attainable"] else "**no**",
+                        fmt(r["floor_surrogate"], ".4g")] for r in c["per_speed"]])
+    return lines
+
+
 def acceptance_lines(d: RobustDesign) -> list[str]:
     """The nonlinear acceptance per speed: the robust run completes without contact, with
     saturation at most 1 % of the time, and its ISO rms at most Z-N's where Z-N completes."""
@@ -224,6 +287,7 @@ def report_markdown(d: RobustDesign, figures: list[str]) -> str:
                         fmt(a["voltage_rms_V"], ".4g"), fmt(b["output_rms"], ".4g"),
                         fmt(b["voltage_rms_V"], ".4g")]
                        for a, b in zip(o["per_speed"], o["per_speed_reference"], strict=True)])
+    lines += _comfort_section(d)
     lines += _voltage_section(d)
     lines += ["", "## Every envelope point (robust gains)\n"] + _envelope_table(d.envelope)
     lines += ["", "## Every envelope point (Z-N gains)\n"] + _envelope_table(d.envelope_reference)

@@ -37,6 +37,8 @@ class RobustDesign:
     front: list = field(default_factory=list)     #: voltage-output fronts (robust_front)
     timings: dict = field(default_factory=dict)
     comparison: list = field(default_factory=list)
+    #: the per-speed comfort requirement: targets, calibration, floors (robust_design._Comfort)
+    comfort: dict = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -70,7 +72,8 @@ class RobustDesign:
                          "active_points": s.active_points, "rounds": s.rounds,
                          "success": s.success, "message": s.message, "wall_s": s.wall_s}
                         for s in self.starts],
-            "passes": self.passes, "timings": self.timings, "comparison": self.comparison}
+            "passes": self.passes, "timings": self.timings, "comparison": self.comparison,
+            "comfort": self.comfort}
 
 
 def _gains(ref: dict, theta) -> dict:
