@@ -1,7 +1,8 @@
 """The paper study: tune, sweep 100-700 km/h with and without aero, and check the claims.
 
 The paper's numerical example: the Z-N-tuned vehicle crosses 12 spans (300 m) at every speed
-from 100 to 700 km/h in 5 km/h steps, with the eq 14 irregularity, dt = 1 ms, with and
+from 100 to 700 km/h in 5 km/h steps, with the eq 14 irregularity, dt = 1 ms (here: the step
+that keeps every figure within 1 %, 0.5 ms with the girder modes pre-warped), with and
 without aerodynamic forces. Fig. 5 shows the rail irregularity, Fig. 6 the car-body
 a_v,max vs speed (eq 15), Fig. 7 the departure girder's midspan a_max vs speed. Its claims:
 
