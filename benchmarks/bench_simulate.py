@@ -16,15 +16,19 @@ asserted (timings do not belong in tests).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import time
+from collections import Counter
 
 import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from maglev_ctrl import Model, paper, simulate
-from maglev_ctrl.solvers.newmark import newmark_for
+from maglev_ctrl.physics.model import Model as _Model
+from maglev_ctrl.solvers import simulate as _sim
+from maglev_ctrl.solvers.newmark import NewmarkIntegrator, newmark_for
 from maglev_ctrl.solvers.reference import (reference_initial_state, reference_ode,
                                            reference_state_scale)
 from maglev_ctrl.solvers.route import Route
@@ -52,6 +56,71 @@ def _best(fun, reps=7):
         fun()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+#: where a run's time goes: label -> (owner, attribute) timed inside simulate
+PHASES = {"step (in the run)": (NewmarkIntegrator, "run_steps"),
+          "forcing": (_sim, "_forcing_vector"), "checks": (_sim, "first_failure"),
+          "histories": (_sim, "_newmark_histories"), "dataset + summary": (_sim, "_assemble"),
+          "trim": (_Model, "equilibrium")}
+#: the same split before issue 12's overhead work (700 km/h, 1 ms, best of 15 warm runs,
+#: machine shared), us/step
+BEFORE = {"step (in the run)": 8.2, "forcing": 2.4, "checks": 0.7, "histories": 1.47,
+          "dataset + summary": 1.17, "trim": 0.52, "rest": 0.4, "all-in": 14.8,
+          "step alone": 7.4}
+
+
+@contextlib.contextmanager
+def _timing():
+    """Wrap each of :data:`PHASES` to add its wall time to the Counter yielded, s."""
+    spent, saved = Counter(), []
+
+    def timed(label, fun):
+        def wrapper(*args, **kw):
+            t0 = time.perf_counter()
+            try:
+                return fun(*args, **kw)
+            finally:
+                spent[label] += time.perf_counter() - t0
+        return wrapper
+
+    for label, (owner, name) in PHASES.items():
+        saved.append((owner, name, getattr(owner, name)))
+        setattr(owner, name, timed(label, saved[-1][2]))
+    try:
+        yield spent
+    finally:
+        for owner, name, fun in saved:
+            setattr(owner, name, fun)
+
+
+def run_split(model, speed, dt, reps=15) -> dict:
+    """us/step of each phase of the fastest of ``reps`` warm runs (and "rest", "all-in")."""
+    best = None
+    for _ in range(reps):
+        with _timing() as spent:
+            s = simulate(model, speed, aero=True, dt=dt).raise_if_failed().summary
+        if best is None or s.wall_time_s < best[0]:
+            best = (s.wall_time_s, dict(spent), s.steps)
+    wall, spent, steps = best
+    out = {k: spent.get(k, 0.0) / steps * 1e6 for k in PHASES}
+    out["rest"] = wall / steps * 1e6 - sum(out.values())
+    out["all-in"] = wall / steps * 1e6
+    return out
+
+
+def _report_split(model, speed, dt, per_step, step_alone) -> None:
+    """Print :func:`run_split` beside :data:`BEFORE`; ``step_alone()`` runs 1024 steps."""
+    split = run_split(model, speed, dt)
+    # the step alone once more right after (a shared machine's load varies): the faster
+    per_step = min(per_step, _best(step_alone) / 1024)
+    print(f"  where a run's time goes (best of 15 warm runs), us/step; before the overhead work "
+          f"(700 km/h, 1 ms) beside; step alone {per_step * 1e6:.1f}:")
+    for k, v in split.items():
+        print(f"    {k:20s} {v:6.2f}   (before {BEFORE[k]:5.2f})")
+    print(f"    all-in / step alone {split['all-in'] / (per_step * 1e6):.2f} "
+          f"(before {BEFORE['all-in'] / BEFORE['step alone']:.2f}: {BEFORE['all-in']} / "
+          f"{BEFORE['step alone']})")
 
 
 def run_radau(model, speed_kmh, dt, rtol):
@@ -86,12 +155,11 @@ def main():
     model = Model(paper())
     nw = newmark_for(model)
     _ = nw.step
-    t_build = time.perf_counter() - t0
-    print(f"model + step build: {t_build:.2f} s")
+    print(f"model + step build: {time.perf_counter() - t0:.2f} s")
 
     cold = simulate(model, args.speed, aero=True, dt=args.dt).raise_if_failed().summary
     warm = min((simulate(model, args.speed, aero=True, dt=args.dt).raise_if_failed().summary
-                for _ in range(3)), key=lambda s: s.wall_time_s)
+                for _ in range(7)), key=lambda s: s.wall_time_s)
     steps = warm.steps
     # the pure stepping cost: the accumulated step Function alone, on one core
     pi = model.run_inputs(args.speed, aero_on=True, dt=args.dt)
@@ -114,6 +182,7 @@ def main():
           f"{all_in / per_step:.2f} (target 1.3)")
     print(f"  all-in split: step {per_step * 1e6:.1f} + forcing {forcing * 1e6:.1f} + checks, "
           f"histories, summary {(all_in - per_step - forcing) * 1e6:.1f} us/step")
+    _report_split(model, args.speed, args.dt, per_step, lambda: nw.run_steps(X0, f, p))
 
     t1 = time.perf_counter()
     # the truth is sampled 4x finer than dt so that its maxima do not miss peaks

@@ -116,6 +116,49 @@ def test_runs_are_deterministic():
     assert not np.array_equal(a.gap.values, c.gap.values)
 
 
+@pytest.mark.parametrize("kw", [{}, {"magnet.voltage_limit_V": 440.0},
+                                {"simulation.girder_period_match": False}])
+def test_forcing_blocks_and_chunk_checks_do_not_change_a_run(monkeypatch, kw):
+    """The forcing computed many chunks at a time (each step with its own window) and the
+    one-pass chunk check give the run, bit for bit, that one forcing call per chunk gives;
+    so does a block shorter than a chunk."""
+    import xarray.testing
+
+    from maglev_ctrl.solvers import simulate as sim
+
+    model = Model(paper().replace(**{"guideway.n_spans": 3, **kw}))
+    fast = simulate(model, 500.0, aero=True)
+    calls = []
+    forcing = sim._forcing_vector
+    monkeypatch.setattr(sim, "_forcing_vector", lambda *a: calls.append(1) or forcing(*a))
+    monkeypatch.setattr(sim, "FORCING_STEPS", 1)          # one call per chunk, as before
+    per_chunk = simulate(model, 500.0, aero=True)
+    assert len(calls) > 3
+    fast.dataset.attrs.pop("wall_time_s")
+    per_chunk.dataset.attrs.pop("wall_time_s")
+    xarray.testing.assert_identical(fast.dataset, per_chunk.dataset)
+    a, b = fast.summary, per_chunk.summary
+    a.wall_time_s = b.wall_time_s = 0.0
+    assert a == b
+
+
+def test_a_chunk_of_huge_finite_values_is_not_a_failure():
+    """The one-pass check of a chunk: values near the largest float (whose sum would
+    overflow) are finite, gaps above contact and residuals below the tolerance pass; one
+    NaN anywhere is found column by column."""
+    from maglev_ctrl.errors import NumericalError
+    from maglev_ctrl.solvers.failure import first_failure
+
+    model = Model(paper().replace(**{"guideway.n_spans": 2}))
+    t = np.arange(1, 6) * 1e-3
+    h, diag = np.full((8, 5), 0.01), np.zeros((2, 5))
+    big = np.full((3, 5), 1.5e308)
+    assert first_failure(model, h, diag, t, channels=((["a", "b", "c"], big),)) == (None, None)
+    big[2, 4] = np.nan
+    idx, err = first_failure(model, h, diag, t, channels=((["a", "b", "c"], big),))
+    assert idx == 4 and isinstance(err, NumericalError) and err.name == "c"
+
+
 @pytest.fixture(scope="module")
 def paper_model():
     return Model(paper())

@@ -34,6 +34,7 @@ bin width 1/(N dt) (a known property of the summation rule), so compare records 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -175,9 +176,18 @@ def iso2631_weighted_rms(acc, dt) -> float:
     a, dt = _validated(acc, dt)
     if a.size == 0:
         return math.nan
-    f, x, c = _harmonics(a, dt)
-    power = c * np.abs(wk_weighting(f) * x) ** 2
+    _, x, c = _harmonics(a, dt)
+    power = c * np.abs(_bin_weights(a.size, dt) * x) ** 2
     return float(math.sqrt(power.sum()) / a.size)
+
+
+@lru_cache(maxsize=16)
+def _bin_weights(n: int, dt: float) -> np.ndarray:
+    """|W_k| at the one-sided DFT bins of ``n`` samples ``dt`` s apart (read-only): records
+    of one run share their length, so the weighting is evaluated once for all of them."""
+    w = wk_weighting(np.fft.rfftfreq(n, dt))
+    w.setflags(write=False)
+    return w
 
 
 def sperling_factor(f_hz):

@@ -49,6 +49,8 @@ def first_failure(model, h: np.ndarray, diag: np.ndarray | None, t: np.ndarray, 
     groups = [*channels, ([f"h_{k + 1} (gap)" for k in range(h.shape[0])], h)]
     if diag is not None:
         groups.append((["Newton iterations", "Newton residual"], diag))
+    if _all_good(groups, h, diag, hmin, tol):
+        return None, None
     T = h.shape[1]
     bad_value = np.zeros(T, bool)
     for _, values in groups:
@@ -74,6 +76,14 @@ def first_failure(model, h: np.ndarray, diag: np.ndarray | None, t: np.ndarray, 
         f"{diag[1, n]:.3g} > simulation.unbalanced_tol = {tol:g} after "
         f"{int(diag[0, n])} iterations; results up to the previous step kept",
         step0 + n + 1, float(t[n]), float(diag[1, n]))
+
+
+def _all_good(groups, h: np.ndarray, diag, hmin: float, tol: float) -> bool:
+    """Whether no column fails (the common case, decided without the column-by-column
+    checks): every value finite, every gap above ``hmin``, every residual at most ``tol``."""
+    with np.errstate(invalid="ignore"):
+        return (all(np.isfinite(values).all() for _, values in groups) and h.size > 0
+                and float(np.min(h)) > hmin and (diag is None or float(np.max(diag[1])) <= tol))
 
 
 def _numerical(model, groups, n: int, t: np.ndarray, step0: int, kept: str) -> NumericalError:

@@ -55,6 +55,10 @@ SATURATION_RTOL = 1e-9
 #: steps per call of the compiled Newmark step (checks, progress and a Ctrl-C act between
 #: calls; 1024 steps take about 20-40 ms, and the step time does not depend on it)
 CHUNK_STEPS = 1024
+#: steps whose forcing (mode shapes at the magnets, rail profile) is computed in one call at
+#: most (whole chunks): a call costs about 100 steps' forcing, and larger blocks than this
+#: leave the caches (1.6 us/step at 1024 steps, 2.4 at 2048 or more, 300 km/h)
+FORCING_STEPS = CHUNK_STEPS
 #: ``progress=None`` shows a bar (on a terminal) only once a run has stepped this long, s
 PROGRESS_DELAY_S = 2.0
 
@@ -229,16 +233,19 @@ def _step_newmark(model: Model, nw, route: Route, p, X: np.ndarray, progress):
     """Step the window of spans under the vehicle in chunks until the end, a failure or an
     interrupt: ``(segments, released, error)``. ``segments``: (first step, first window
     span, X history, diag, out) per chunk; ``released``: (span, time, q, v) of each span the
-    rear magnet has left."""
+    rear magnet has left. A chunk ends where the window shifts (or after
+    :data:`CHUNK_STEPS`); the forcing is computed for :data:`FORCING_STEPS` steps at a time
+    (several chunks, each step with its own window)."""
     lay = model.layout
     K = lay.n_magnets
     n_steps, dt = route.n_steps, route.dt
     t = np.arange(1, n_steps + 1) * dt
     rear = route.rear_span(t)
-    names = _newmark_channels(model, nw)
+    names = model.cached("newmark_channels", lambda: _newmark_channels(model, nw))
     pv = p.vector()
     window0 = int(route.rear_span(np.array([0.0]))[0])
     segments, released, failure, n = [], [], None, 0
+    F, f0 = np.zeros((0, nw.nf)), 0           # forcing rows (step, f) of steps f0, f0 + 1, ..
     with InterruptWatch(defer=True) as watch, np.errstate(all="ignore"):
         try:
             while n < n_steps and failure is None and watch.signum is None:
@@ -248,8 +255,11 @@ def _step_newmark(model: Model, nw, route: Route, p, X: np.ndarray, progress):
                     window0 = s
                 ahead = rear[n:n + CHUNK_STEPS]
                 other = np.flatnonzero(ahead != s)
-                tt = t[n:n + (int(other[0]) if other.size else len(ahead))]
-                f = _forcing_vector(route, tt, s, lay.n_window)
+                m = int(other[0]) if other.size else len(ahead)
+                if n + m > f0 + F.shape[0]:
+                    f0, blk = n, slice(n, _forcing_stop(rear, n, m))
+                    F = _forcing_vector(route, t[blk], rear[blk], lay.n_window).T
+                f, tt = F[n - f0:n - f0 + m].T, t[n:n + m]
                 Xs, diag, out = nw.run_steps(X, f, pv)
                 idx, failure = first_failure(
                     model, out[K:2 * K], diag, tt, step0=n, t_before=n * dt,
@@ -270,6 +280,18 @@ def _step_newmark(model: Model, nw, route: Route, p, X: np.ndarray, progress):
     return segments, released, failure
 
 
+def _forcing_stop(rear: np.ndarray, n: int, m: int) -> int:
+    """The end of the forcing block that starts with the chunk of steps ``n .. n + m - 1``:
+    the last window shift at most :data:`FORCING_STEPS` steps after ``n`` (whole chunks; no
+    step computed twice), or ``n + max(m, FORCING_STEPS)`` if there is none."""
+    stop = n + max(m, FORCING_STEPS)
+    if stop < len(rear):
+        shifts = np.flatnonzero(rear[n + m:stop + 1] != rear[n + m - 1:stop])
+        if shifts.size:
+            stop = n + m + int(shifts[-1])
+    return stop
+
+
 def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
                   released: list) -> np.ndarray:
     """The state with the window moved from span ``window0`` to ``s``: each span left
@@ -284,9 +306,10 @@ def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
     return X
 
 
-def _forcing_vector(route: Route, tt: np.ndarray, s: int, n_window: int) -> np.ndarray:
+def _forcing_vector(route: Route, tt: np.ndarray, s, n_window: int) -> np.ndarray:
     """The step's forcing ``f = [vec Phi, vec dPhi, r, rdot]`` (columns: the steps ``tt``)
-    for the window starting at span ``s`` (:func:`~maglev_ctrl.solvers.newmark.model_rhs`)."""
+    for the window starting at span ``s`` (one span, or one per step; :func:`~maglev_ctrl.
+    solvers.newmark.model_rhs`). A transposed view of a C-ordered (step, f) array."""
     fr = route.forcing(tt, np.full(len(tt), s), n_window)
     T = len(tt)
     return np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(T, -1),
@@ -335,7 +358,8 @@ def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
             if 0 <= j < N:
                 for c, base in enumerate((0, n2, 2 * n2)):
                     qg_all[c, j, :, sl] = Xs[base + 4 + iw * nm:base + 4 + (iw + 1) * nm]
-    handover = period_match_handover(model, route.dt)
+    handover = model.cached(("period_match_handover", route.dt),
+                            lambda: period_match_handover(model, route.dt))
     if model.params.guideway.model == "modal":
         for (j, t_rel, qg, vg) in released:
             if not 0 <= j < N:
@@ -357,8 +381,8 @@ def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
     """The run's Dataset and :class:`RunSummary` from an integrator's trajectory dict."""
     ds = _dataset(model, p, traj, integrator)
     error = traj["error"]
-    h = ds["gap"].values
-    a_body = ds["body_accel_at_magnet"].values
+    h = ds.variables["gap"].values
+    a_body = ds.variables["body_accel_at_magnet"].values
     summary = RunSummary(
         speed_kmh=float(p.speed_kmh), aero=p.aero, integrator=integrator, dt=float(p.dt_s),
         steps=int(ds.sizes["time"] - 1),
@@ -373,7 +397,7 @@ def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
     )
     fields = {**_departure(model, traj, ds, float(p.dt_s), error is None),
               **_comfort(ds, float(p.dt_s), error is None),
-              **_actuator(ds["voltage"].values, ds["current"].values,
+              **_actuator(ds.variables["voltage"].values, ds.variables["current"].values,
                           model.params.magnet.voltage_limit_V)}
     summary = dataclasses.replace(summary, **fields)
     if error is not None:
@@ -472,7 +496,7 @@ def _departure(model: Model, traj: dict, ds: xr.Dataset, dt: float, completed: b
     Midspan acceleration ``sum_n a_n sin(n pi / 2)`` (eq 10), m/s^2, downward positive.
     """
     time = traj["time"]
-    a_mid = np.abs(ds["midspan_acceleration"].values[:, -1])            # (T,)
+    a_mid = np.abs(ds.variables["midspan_acceleration"].values[:, -1])            # (T,)
     k = int(np.argmax(a_mid))
     best, t_best = float(a_mid[k]), float(time[k])
     ga = traj["girder"][2][-1]                                          # (modes, T)
@@ -535,9 +559,9 @@ def _comfort(ds: xr.Dataset, dt: float, completed: bool) -> dict:
     the front and rear magnets (``body_accel_at_magnet`` of magnet 1 and K, eq 15), over the
     whole record; None for a run that stopped early (a shorter record is not comparable:
     the weighted rms and Wz depend on its length) or a non-finite record."""
-    series = {"": ds["u_v_acc"].values,
-              "_front": ds["body_accel_at_magnet"].values[:, 0],
-              "_rear": ds["body_accel_at_magnet"].values[:, -1]}
+    series = {"": ds.variables["u_v_acc"].values,
+              "_front": ds.variables["body_accel_at_magnet"].values[:, 0],
+              "_rear": ds.variables["body_accel_at_magnet"].values[:, -1]}
     out = {}
     for where, acc in series.items():
         ok = completed and acc.size > 0 and bool(np.all(np.isfinite(acc)))

@@ -77,14 +77,15 @@ _lock = threading.Lock()      # one run at a time per process (CasADi Functions 
                               # between threads; a multi-threaded Dask worker stays correct)
 
 
-def model_for(params):
+def model_for(params, cache_key: str | None = None):
     """``(Model, build time s)``: from this process's cache, or built (with the Newmark step
-    compiled and the irregularity tabulated) and cached, least recently used out."""
+    compiled and the irregularity tabulated) and cached, least recently used out.
+    ``cache_key``: ``dumps(params)`` if the caller has it."""
     from ..physics.model import Model
     from ..physics.parameters import dumps
     from ..solvers.newmark import newmark_for
 
-    cache_key = dumps(params)
+    cache_key = dumps(params) if cache_key is None else cache_key
     model = _models.get(cache_key)
     if model is not None:
         _models.move_to_end(cache_key)
@@ -99,6 +100,29 @@ def model_for(params):
     return model, time.perf_counter() - t0
 
 
+#: a task's (params_hash, seed, and the fields params_hash leaves out) -> its model's cache
+#: key: a run of parameters this process has seen skips their copy and serialisation
+_task_keys: dict = {}
+
+
+def _task_model(task: Task):
+    """:func:`model_for` of the task's parameters with its seed (``(Model, build s)``)."""
+    from ..physics.parameters import dumps
+
+    P = task.params
+    known = (task.params_hash, int(task.seed), P.simulation.speed_kmh, P.aero.enabled,
+             P.aero.table)
+    cache_key = _task_keys.get(known)
+    if cache_key in _models:
+        _models.move_to_end(cache_key)
+        return _models[cache_key], 0.0
+    params = P.replace(**{"irregularity.seed": int(task.seed)})
+    if len(_task_keys) > 8 * _MODEL_CACHE_SIZE:
+        _task_keys.clear()
+    cache_key = _task_keys[known] = dumps(params)
+    return model_for(params, cache_key)
+
+
 def run_task(task: Task) -> dict:
     """One run -> its record (what is saved in ``runs/``). MaglevErrors become a status."""
     from ..solvers.simulate import simulate
@@ -108,8 +132,7 @@ def run_task(task: Task) -> dict:
                               worker=f"{socket.gethostname()}:{os.getpid()}")
         t0 = time.perf_counter()
         try:
-            params = task.params.replace(**{"irregularity.seed": int(task.seed)})
-            model, record["model_build_s"] = model_for(params)
+            model, record["model_build_s"] = _task_model(task)
             t0 = time.perf_counter()
             run = simulate(model, task.speed_kmh, aero=task.aero == "on", gains=task.gains)
         except MaglevError as exc:
