@@ -55,6 +55,8 @@ class NewmarkIntegrator:
         self.nout = rhs.size1_out(2)
         self.nX = 3 * self.n2 + 2 * self.n1
         self._accum: dict[int, ca.Function] = {}
+        self._buffers: dict[int, tuple] = {}
+        self._pc_cache: tuple = (None, None)       # (p bytes, [p; c] tiled) of the last run
 
     @classmethod
     def for_model(cls, model: Model) -> "NewmarkIntegrator":
@@ -194,6 +196,16 @@ class NewmarkIntegrator:
     def _constants(self) -> ca.Function:
         return self._structure[5]
 
+    def _tiled_constants(self, p, rows: int) -> np.ndarray:
+        """:meth:`run_constants` of ``p`` repeated on ``rows`` rows, kept for the next chunk
+        of the same run (a run calls :meth:`run_steps` once per window position)."""
+        key = np.asarray(p, float).tobytes()
+        cached_key, tiled = self._pc_cache
+        if cached_key != key or tiled.shape[0] < rows:
+            tiled = np.tile(self.run_constants(p), (max(rows, 1024), 1))
+            self._pc_cache = (key, tiled)
+        return tiled
+
     def run_constants(self, p) -> np.ndarray:
         """``[p; c]``, the input of :attr:`step_core`: ``c`` the Newton step's constants of
         the run (``B D^-1``, ``D^-1`` of :meth:`_schur_solve`; none without elimination)."""
@@ -255,8 +267,7 @@ class NewmarkIntegrator:
         f = np.asarray(f, float)
         n = f.shape[1]
         fT = np.ascontiguousarray(f.T)                  # column-major f: step j contiguous
-        pc = self.run_constants(p)
-        pT = np.tile(pc, (1 << max(n, 1).bit_length() - 1, 1))    # mapaccum maps p too
+        pT = self._tiled_constants(p, 1 << max(n, 1).bit_length() - 1)   # mapaccum maps p too
         X = np.ascontiguousarray(np.asarray(X0, float).ravel())
         # results, row = step (C order): their memory is CasADi's column-major layout
         Xs, diag, out = np.empty((n, self.nX)), np.empty((n, 2)), np.empty((n, self.nout))
@@ -265,7 +276,9 @@ class NewmarkIntegrator:
             size = 1 << bit
             if n - start >= size:
                 sl = slice(start, start + size)
-                buf, run = self.accumulated(size).buffer()
+                if size not in self._buffers:
+                    self._buffers[size] = self.accumulated(size).buffer()
+                buf, run = self._buffers[size]
                 views = [X, fT[sl], pT[:size], Xs[sl], diag[sl], out[sl]]
                 for i, a in enumerate(views[:3]):
                     buf.set_arg(i, memoryview(a))

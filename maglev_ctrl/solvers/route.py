@@ -93,8 +93,8 @@ def mode_shapes_at(model: Model, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray
     ``xi``, without CasADi's conversion of large matrices (which cost as much as a step)."""
     from .codegen import compiled
 
-    fun = model.cached("mode_shapes_block",
-                       lambda: compiled(model.mode_shapes.map(SHAPE_BLOCK)))
+    buf, run = model.cached("mode_shapes_block_buffer",
+                            lambda: compiled(model.mode_shapes.map(SHAPE_BLOCK)).buffer())
     nm = model.mode_shapes.size1_out(0)
     n = len(xi)
     blocks = -(-n // SHAPE_BLOCK)
@@ -103,7 +103,6 @@ def mode_shapes_at(model: Model, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray
     phi, dphi = np.empty((blocks * SHAPE_BLOCK, nm)), np.empty((blocks * SHAPE_BLOCK, nm))
     for b in range(blocks):
         sl = slice(b * SHAPE_BLOCK, (b + 1) * SHAPE_BLOCK)
-        buf, run = fun.buffer()
         buf.set_arg(0, memoryview(pad[sl]))
         buf.set_res(0, memoryview(phi[sl]))
         buf.set_res(1, memoryview(dphi[sl]))
