@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import MaglevError
 from ..physics import parameters as prm
-from ..physics.model import Model
+from ..physics.model import Model, scheduled_gains
 from .envelope import (
     DEFAULT_POSITIONS,
     design_plant,
@@ -156,7 +156,7 @@ def robust_design(params: prm.Parameters, *, objective: str = "comfort",
                   max_gap_offset_m: float = STEADY_GAP_OFFSET_M,
                   voltage_sigma: float = VOLTAGE_SIGMA,
                   objective_speeds_kmh=COMPARISON_SPEEDS_KMH, front: bool = True,
-                  comfort_rows: bool = True, progress=None) -> RobustDesign:
+                  comfort_rows: bool = True, schedule_kmh=(), progress=None) -> RobustDesign:
     """The robust design of the controller of ``params`` (module docstring, docs/design.md).
 
     ``speeds_kmh``: the envelope's speeds; ``positions``: frozen positions over a girder;
@@ -169,7 +169,19 @@ def robust_design(params: prm.Parameters, *, objective: str = "comfort",
     voltage-output fronts at :data:`FRONT_SPEEDS_KMH` (always when the requirement is not
     met); ``comfort_rows``: the per-speed comfort requirement (surrogate at most the Z-N
     gains' nonlinear ISO rms at each objective speed, :class:`_Comfort`; comfort objective
-    only)."""
+    only); ``schedule_kmh``: switch speeds (km/h) of a gain schedule, one gain set designed
+    per speed band on that band's speeds (:mod:`~maglev_ctrl.design.robust_schedule`;
+    empty: one gain set)."""
+    if len(schedule_kmh):
+        from .robust_schedule import scheduled_design
+
+        return scheduled_design(
+            robust_design, params, schedule_kmh, speeds_kmh=speeds_kmh,
+            objective_speeds_kmh=objective_speeds_kmh, front_speeds_kmh=FRONT_SPEEDS_KMH,
+            progress=progress, objective=objective,
+            positions=positions, extra_modes=extra_modes, starts=starts, max_passes=max_passes,
+            max_gap_offset_m=max_gap_offset_m, voltage_sigma=voltage_sigma, front=front,
+            comfort_rows=comfort_rows)
     speeds, obj_speeds = _check(objective, speeds_kmh, objective_speeds_kmh, max_gap_offset_m,
                                 voltage_sigma)
     c = params.controller
@@ -524,7 +536,9 @@ def nonlinear_comparison(params: prm.Parameters, designs: dict, *,
     speed and design: gap range, a_v,max, ISO 2631-1 weighted rms, Sperling Wz, peak
     voltage, saturated fraction, contact, completed. ``known``: rows already run (the same
     parameters; e.g. ``RobustDesign.comfort["reference_runs"]``), reused by speed and
-    design name."""
+    design name. A design given as a ``Controller`` section (e.g. ``RobustDesign.
+    designed_params().controller``) runs with its gains at each speed, a schedule's band's
+    (``physics.model.scheduled_gains``)."""
     from ..solvers.simulate import simulate
 
     P = params.replace(**{"guideway.modes_per_span": params.guideway.modes_per_span + extra_modes,
@@ -540,7 +554,8 @@ def nonlinear_comparison(params: prm.Parameters, designs: dict, *,
             model = model or Model(P)
             if progress:
                 progress(f"nonlinear run, {name} at {v:g} km/h")
-            run = simulate(model, float(v), gains=gains_of(g))
+            run = simulate(model, float(v), gains=gains_of(
+                scheduled_gains(g, float(v)) if isinstance(g, prm.Controller) else g))
             s = run.summary
             rows.append({"speed_kmh": float(v), "design": name, "gap_min": s.gap_min,
                              "gap_max": s.gap_max, "a_v_max": s.a_v_max,

@@ -28,7 +28,7 @@ from .loop_plots import (
     nyquist_figure,
     track_loci,
 )
-from .robust_result import RobustDesign
+from .robust_result import RobustDesign, multi_loop_interval
 
 __all__ = ["report_markdown", "write"]
 
@@ -134,11 +134,34 @@ def _envelope_table(points) -> list[str]:
 def _constraints_table(d: RobustDesign) -> list[str]:
     ref = {c["name"]: c for c in d.constraints_reference}
     rows = [[c["description"], f"{c['sense']} {fmt(c['bound'], '.4g')} {c['unit']}",
-             fmt(c["achieved"], ".4g"), c["where"], "yes" if c["satisfied"] else
+             _achieved(c), c["where"], "yes" if c["satisfied"] else
              f"**no** (by {fmt(-c['slack'], '.3g')} {c['unit']})",
              fmt(ref[c["name"]]["achieved"], ".4g"), "yes" if ref[c["name"]]["satisfied"] else "no"]
             for c in d.constraints]
     return md_table(["constraint", "bound", "robust", "worst at", "met", "Z-N", "Z-N met"], rows)
+
+
+def _achieved(c: dict) -> str:
+    """The achieved value; the all-magnets disk margin as both bounds when known."""
+    iv = c.get("alpha_interval")
+    if iv is None:
+        return fmt(c["achieved"], ".4g")
+    gap = c["alpha_interval_detail"]["relative_gap"]
+    return (f"[{iv[0]:.5f}, {iv[1]:.5f}] ("
+            + (f"exact: bounds agree to {abs(gap):.1g}" if c["alpha_interval_detail"]["exact"]
+               else f"gap {gap:.2g}") + ")")
+
+
+def _add_multi_interval(d: RobustDesign) -> None:
+    """The all-magnets disk margin row gets both bounds of the margin at its worst point
+    (``alpha_interval`` = [1 / mu upper, 1 / mu lower], robust_result.multi_loop_interval)."""
+    row = next((c for c in d.constraints if c["name"] == "disk_margin_multi"), None)
+    if row is None or not row["achieved"] or "alpha_interval" in row:
+        return
+    iv = multi_loop_interval(d)
+    row.update(alpha_interval=[iv["alpha_lower"], iv["alpha_upper"]], alpha_interval_detail=iv,
+               description="disk margin, all magnets: alpha in [lo, hi] (lo = 1 / mu upper "
+                           "bound: the constraint; hi = 1 / mu lower bound at the worst point)")
 
 
 def _comparison_table(rows: list[dict]) -> list[str]:
@@ -228,6 +251,37 @@ def _comfort_section(d: RobustDesign) -> list[str]:
     return lines
 
 
+def _schedule_section(d: RobustDesign) -> list[str]:
+    """The gain schedule: each speed band's gains, speeds and hard constraints (the report's
+    other sections are the highest band's; docs/design.md, "Gain schedule")."""
+    if not d.bands:
+        return []
+    sw = list(d.schedule_kmh)
+    edges = [0.0, *sw]
+    lines = ["", "## Gain schedule\n",
+             (f"Switch speeds {', '.join(f'{v:g}' for v in sw)} km/h (a run at a switch speed "
+              "uses the upper band). Each band is designed on its own speeds: its envelope is "
+              "the envelope speeds in the band, its comparison speeds and the switch speeds "
+              "that bound it; the comfort rows, the steady gap offset and the amplifier cap "
+              "hold at every speed of it above 0. The sections below the schedule are the "
+              "highest band's.\n")]
+    rows = []
+    for i, b in enumerate(d.bands):
+        rng = (f"{edges[i]:g}-{sw[i]:g}" if i < len(sw) else f">= {edges[i]:g}")
+        bad = [r for r in b.comfort.get("per_speed", []) if not r["attainable"]]
+        rows.append([str(i), rng, ", ".join(f"{v:g}" for v in b.speeds_kmh),
+                     *[fmt(b.gains[k], ".5g") for k in GAIN_KEYS],
+                     "yes" if all(c["satisfied"] for c in b.constraints) else "**no**",
+                     "yes" if b.voltage.get("met", True) else "**no**",
+                     "yes" if not bad else "**no** at " + ", ".join(
+                         f"{r['speed_kmh']:g}" for r in bad)])
+    lines += md_table(["band", "km/h", "envelope km/h", "Kp", "Ki", "g_h", "g_d",
+                       "hard constraints", "amplifier", "comfort rows"], rows)
+    for i, b in enumerate(d.bands):
+        lines += ["", f"### Band {i}: constraints over its envelope\n"] + _constraints_table(b)
+    return lines
+
+
 def acceptance_lines(d: RobustDesign) -> list[str]:
     """The nonlinear acceptance per speed: the robust run completes without contact, with
     saturation at most 1 % of the time, and its ISO rms at most Z-N's where Z-N completes."""
@@ -261,6 +315,7 @@ def report_markdown(d: RobustDesign, figures: list[str]) -> str:
              "## Gains\n"]
     lines += md_table(["gain", "Z-N (reference)", "robust"],
                       [[k, fmt(r[k], ".5g"), fmt(g[k], ".5g")] for k in g])
+    lines += _schedule_section(d)
     verdict = ("every hard constraint is met at every envelope point" if d.feasible else
                "**not every constraint can be met**: " + "; ".join(
                    f"{c['name']} {fmt(c['achieved'], '.4g')} against {c['sense']} "
@@ -311,6 +366,7 @@ def report_markdown(d: RobustDesign, figures: list[str]) -> str:
 
 def write(d: RobustDesign, out: Path) -> list[str]:
     """design.json, design_report.md and the figures into ``out`` (atomically)."""
+    _add_multi_interval(d)
     with atomic_folder(Path(out)) as tmp:
         figs = _loop_figures(d, tmp)
         data = d.to_json()

@@ -12,7 +12,7 @@ from .envelope import CONSTRAINT_BOUNDS, GAIN_KEYS, PointResult
 from .robust import OptimiserResult
 from .robust_constraints import STEADY_GAP_OFFSET_M
 
-__all__ = ["RobustDesign", "summarise_constraints"]
+__all__ = ["RobustDesign", "multi_loop_interval", "summarise_constraints"]
 
 
 @dataclass
@@ -39,10 +39,22 @@ class RobustDesign:
     comparison: list = field(default_factory=list)
     #: the per-speed comfort requirement: targets, calibration, floors (robust_design._Comfort)
     comfort: dict = field(default_factory=dict)
+    #: a gain schedule (robust_schedule): the switch speeds (km/h) and one design per speed
+    #: band, lowest first; this design is then the highest band's (its ``gains``)
+    schedule_kmh: tuple = ()
+    bands: list = field(default_factory=list)
 
     @property
     def feasible(self) -> bool:
-        return all(c["satisfied"] for c in self.constraints)
+        """Every hard constraint met (of every band with a schedule)."""
+        return all(c["satisfied"] for b in (self.bands or [self]) for c in b.constraints)
+
+    def gains_at(self, speed_kmh: float) -> dict:
+        """The designed gains of a run at ``speed_kmh`` (km/h): its schedule band's (a
+        switch speed opens the upper band, as ``physics.model.schedule_band``)."""
+        if not self.bands:
+            return dict(self.gains)
+        return dict(self.bands[sum(1 for s in self.schedule_kmh if s <= speed_kmh)].gains)
 
     def binding(self) -> list[dict]:
         """The violated constraints, or (all met) the one with the smallest relative slack."""
@@ -50,8 +62,14 @@ class RobustDesign:
         return bad or [min(self.constraints, key=lambda c: c["slack_relative"])]
 
     def designed_params(self) -> prm.Parameters:
-        """The parameter set with the designed gains (``--write-params``)."""
-        return self.params.replace(**{f"controller.{k}": float(v) for k, v in self.gains.items()})
+        """The parameter set with the designed gains (``--write-params``): with a schedule its
+        switch speeds and each band's gains, the scalar gains the highest band's."""
+        out = {f"controller.{k}": float(v) for k, v in self.gains.items()}
+        if self.bands:
+            out["controller.schedule_speeds_kmh"] = tuple(float(v) for v in self.schedule_kmh)
+            out.update({f"controller.schedule_{k}": tuple(float(b.gains[k]) for b in self.bands)
+                        for k in GAIN_KEYS})
+        return self.params.replace(**out)
 
     def to_json(self) -> dict:
         return {
@@ -73,7 +91,23 @@ class RobustDesign:
                          "success": s.success, "message": s.message, "wall_s": s.wall_s}
                         for s in self.starts],
             "passes": self.passes, "timings": self.timings, "comparison": self.comparison,
-            "comfort": self.comfort}
+            "comfort": self.comfort, **({"schedule": self.schedule_json()} if self.bands else {})}
+
+    def schedule_json(self) -> dict:
+        """design.json ``schedule``: the switch speeds and, per band (lowest first), its speed
+        range, gains, envelope and objective speeds, hard constraints, amplifier and comfort
+        rows (docs/design.md, "Gain schedule")."""
+        edges = [0.0, *self.schedule_kmh, None]
+        return {"switch_speeds_kmh": list(self.schedule_kmh),
+                "switch_speed_band": "upper (a run at a switch speed uses the upper band)",
+                "bands": [{"band": i, "from_kmh": edges[i], "below_kmh": edges[i + 1],
+                           "gains": b.gains, "envelope_speeds_kmh": b.speeds_kmh,
+                           "objective_speeds_kmh": b.objective.get("speeds_kmh"),
+                           "feasible": all(c["satisfied"] for c in b.constraints),
+                           "constraints": b.constraints,
+                           "voltage": b.voltage.get("per_speed"),
+                           "comfort": b.comfort.get("per_speed"), "passes": b.passes,
+                           "timings": b.timings} for i, b in enumerate(self.bands)]}
 
 
 def _gains(ref: dict, theta) -> dict:
@@ -90,7 +124,7 @@ def summarise_constraints(points: list[PointResult], loop_delay_s: float,
     spec = (("max_real_eig", "<=", b["max_real_eig"], "1/s", "vehicle-coupled closed-loop max Re"),
             ("disk_margin", ">=", b["disk_margin"], "-", "balanced disk margin, loop at a time"),
             ("disk_margin_multi", ">=", b["disk_margin_multi"], "-",
-             "balanced disk margin, all magnets together (mu upper bound)"),
+             "balanced disk margin, all magnets together (lower bound: 1 / mu upper bound)"),
             ("delay_margin_s", ">=", dm_min, "s", "delay margin (common delay) >= the loop delay"),
             ("ms", "<=", b["ms"], "-", "peak sensitivity Ms"))
     out = []
@@ -111,6 +145,32 @@ def summarise_constraints(points: list[PointResult], loop_delay_s: float,
                     "where": "largest over the envelope", "satisfied": bool(slack >= 0),
                     "slack": slack, "slack_relative": slack / b["steady_gap_offset_m"]})
     return out
+
+
+def multi_loop_interval(d) -> dict:
+    """Both bounds of the all-magnets disk margin at the envelope point of ``d`` (a
+    :class:`RobustDesign`) where its lower bound is smallest, re-linearised there as
+    ``envelope.evaluate`` does (its default grid; :func:`~maglev_ctrl.design.disk.
+    refined_multi_bounds`): the true margin there, and so the envelope's smallest, is at
+    most ``alpha_upper``; ``exact`` when the two agree to ``disk.EXACT_RTOL``."""
+    import numpy as np
+
+    from ..physics.model import Model
+    from .disk import EXACT_RTOL, refined_multi_bounds
+    from .envelope import Responses, design_grid, design_plant, envelope_model, loop_gain
+
+    w = min(d.envelope, key=lambda p: p.disk_margin_multi)
+    model = envelope_model(Model(d.params), d.modes_per_span - d.params.guideway.modes_per_span)
+    dp = design_plant(model, w.speed_kmh, w.position, d.gains)
+    fast = Responses(dp)
+
+    def S_at(x):
+        return np.linalg.inv(np.eye(dp.K)[None] + loop_gain(fast(x), x, d.gains))
+
+    lo, hi, om = refined_multi_bounds(S_at, design_grid([dp], n=1000, lo=1e-2, hi=1e5))
+    gap = (hi - lo) / lo
+    return {"alpha_lower": lo, "alpha_upper": hi, "relative_gap": gap,
+            "exact": bool(abs(gap) <= EXACT_RTOL), "omega_rad_s": om, "where": _where(w)}
 
 
 def _num(v, key):

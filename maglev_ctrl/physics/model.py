@@ -46,13 +46,31 @@ from .inputs import RunInputs
 from .layout import VEHICLE_DOFS, Layout  # noqa: F401  (re-exported: model.Layout)
 from .parameters import Parameters
 
-__all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "kmh", "N_INPUTS"]
+__all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "kmh", "N_INPUTS",
+           "schedule_band", "scheduled_gains"]
 
 
 
 def kmh(speed_kmh: float) -> float:
     """km/h to m/s."""
     return speed_kmh / 3.6
+
+
+def schedule_band(controller, speed_kmh: float) -> int | None:
+    """The band of the controller's gain schedule a run at ``speed_kmh`` (km/h) uses: the
+    number of switch speeds <= it (a switch speed opens the upper band); None: no schedule."""
+    v = controller.schedule_speeds_kmh
+    return None if not v else sum(1 for s in v if s <= speed_kmh)
+
+
+def scheduled_gains(controller, speed_kmh: float) -> dict:
+    """kp, ki, gap_gain, gap_rate_gain of a run at ``speed_kmh`` (km/h): the schedule band's
+    (:func:`schedule_band`; units of the scalar fields), else the scalar gains."""
+    c, i = controller, schedule_band(controller, speed_kmh)
+    if i is None:
+        return dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain)
+    return {k: float(getattr(c, f"schedule_{k}")[i])
+            for k in ("kp", "ki", "gap_gain", "gap_rate_gain")}
 
 
 def mode_shape_function(span_length: float, n_modes: int) -> ca.Function:
@@ -184,15 +202,16 @@ class Model:
     def run_inputs(self, speed_kmh: float, aero_on: bool | None = None, dt: float | None = None,
                    gains: dict | None = None) -> RunInputs:
         """The run-time inputs from the parameters, with ``speed_kmh`` (km/h), the aero switch,
-        the step (s) and ``gains`` (any of kp, ki, kd, gap_gain, gap_rate_gain) overriding."""
+        the step (s) and ``gains`` (any of kp, ki, kd, gap_gain, gap_rate_gain) overriding.
+        The controller's gains at that speed: its schedule's band (:func:`scheduled_gains`),
+        or the scalar gains without a schedule."""
         c, s = self.params.controller, self.params.simulation
         allowed = ("kp", "ki", "kd", "gap_gain", "gap_rate_gain")
         unknown = sorted(set(gains or {}) - set(allowed))
         if unknown:
             raise ParameterError(f"unknown gain {unknown[0]!r}: allowed " + ", ".join(allowed),
                                  argument="gains")
-        gains = dict(dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain,
-                          kd=c.kd), **(gains or {}))
+        gains = dict(dict(scheduled_gains(c, speed_kmh), kd=c.kd), **(gains or {}))
         if gains["kd"] and not self.layout.derivative:
             raise ParameterError("a derivative gain needs a model built with controller.kd > 0 "
                                  "(it adds the derivative-filter states)", argument="gains")

@@ -181,6 +181,19 @@ class Controller:
                                       "anti-windup; used only with a finite magnet.voltage_"
                                       "limit_V or current_limit_A)", 1e-6, 1e3,
                                       allow_inf=True)
+    # gain schedule (docs/model.md s.3): a run at v km/h uses band i = number of switch
+    # speeds <= v (a switch speed opens the upper band); empty: the scalar gains above
+    schedule_speeds_kmh: tuple = _f((), "km/h", "v_s", "gain schedule: switch speeds, strictly "
+                                    "ascending (empty: no schedule)", 0.0, 2000.0,
+                                    lo_open=True, length=(0, None))
+    schedule_kp: tuple = _f((), "V m/A", "K_p", "Kp per speed band (len(schedule_speeds_kmh) "
+                            "+ 1 values with a schedule)", 0.0, 1e9, length=(0, None))
+    schedule_ki: tuple = _f((), "V m/(A s)", "K_i", "Ki per speed band", 0.0, 1e12,
+                            length=(0, None))
+    schedule_gap_gain: tuple = _f((), "A/m per m", "g_h", "g_h per speed band", 0.0, 1e12,
+                                  length=(0, None))
+    schedule_gap_rate_gain: tuple = _f((), "A s/m per m", "g_d", "g_d per speed band", 0.0,
+                                       1e12, length=(0, None))
 
 
 @dataclass(frozen=True)
@@ -559,7 +572,9 @@ RUN_INPUT_FIELDS = {"simulation.speed_kmh": 300.0, "simulation.dt_s": 1e-3,
                     "simulation.unbalanced_tol": 1e-6, "controller.kp": 1.0,
                     "controller.ki": 1.0, "controller.gap_gain": 1.0,
                     "controller.gap_rate_gain": 1.0, "aero.enabled": True,
-                    "simulation.girder_period_match": False}
+                    "simulation.girder_period_match": False,
+                    **{f"controller.schedule_{k}": () for k in (
+                        "speeds_kmh", "kp", "ki", "gap_gain", "gap_rate_gain")}}
 
 
 def structural_text(params: Parameters) -> str:

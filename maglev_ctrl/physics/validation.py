@@ -168,6 +168,7 @@ def check_cross_fields(params) -> None:
             f"magnet.contact_gap_m = {mg.contact_gap_m:g} m must be < magnet.nominal_gap_m = "
             f"{mg.nominal_gap_m:g} m (the vehicle would start in contact)")
     _check_amplifier(params)
+    _check_schedule(c, params.simulation.paper_literal)
     _check_damping(g)
     _check_states(params)
     _check_newmark_stability(params)
@@ -182,6 +183,31 @@ def _check_amplifier(params) -> None:
     if not vmax > v0:
         raise ParameterError(f"verdict.check_voltage_limit_V = {vmax:g} V must be > V0 = R0 i0 "
                              f"= {v0:g} V (the static coil voltage; inf: no re-check)")
+
+
+#: the per-band gain lists of the controller's gain schedule
+SCHEDULE_GAINS = ("kp", "ki", "gap_gain", "gap_rate_gain")
+
+
+def _check_schedule(c, paper_literal: bool) -> None:
+    """The gain schedule: switch speeds strictly ascending, and each per-band gain list
+    ``len(schedule_speeds_kmh) + 1`` long (all empty without switch speeds)."""
+    v = list(c.schedule_speeds_kmh)
+    if any(b <= a for a, b in zip(v, v[1:])):
+        raise ParameterError(f"controller.schedule_speeds_kmh = {v!r} must be strictly "
+                             "ascending (km/h)")
+    want = len(v) + 1 if v else 0
+    for k in SCHEDULE_GAINS:
+        got = list(getattr(c, f"schedule_{k}"))
+        if len(got) != want:
+            raise ParameterError(
+                f"controller.schedule_{k} = {got!r} has {len(got)} values: needs {want} ("
+                + (f"one per speed band, len(controller.schedule_speeds_kmh) + 1 = {want})"
+                   if v else "empty without controller.schedule_speeds_kmh)"))
+    if paper_literal and any(c.schedule_gap_gain + c.schedule_gap_rate_gain):
+        raise ParameterError("simulation.paper_literal = true needs controller.schedule_gap_gain "
+                             "and schedule_gap_rate_gain all 0 (the printed law has no gap "
+                             "feedback)")
 
 
 def _check_states(params) -> None:
