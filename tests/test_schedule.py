@@ -200,3 +200,19 @@ def test_scheduled_design_meets_the_acceptance_at_every_speed(tmp_path):
     c = mc.load_params(designed).controller
     assert scheduled_gains(c, 20.0) == pytest.approx(bands[0]["gains"])
     assert scheduled_gains(c, 700.0) == pytest.approx(bands[1]["gains"])
+
+
+@pytest.mark.parametrize("argv", [
+    ["tune", "--no-check", "--positions", "0"],
+    ["margins", "--speeds", "0", "--no-verify"],
+    ["study", "paper", "--quick", "--seeds", "1"],
+])
+def test_one_gain_set_analyses_refuse_a_schedule(tmp_path, capsys, argv):
+    """The Z-N tuning (also the paper study's), the stability study analyse one gain set: a
+    parameter file with a schedule is refused in one line naming the field (exit 2), not
+    analysed with gains mixed between bands."""
+    pfile = prm.save(scheduled(prm.loads(SHORT), (150.0,), (LOW, HIGH)), tmp_path / "s.toml")
+    code = cli_main([*argv, "--params", pfile, "--no-progress", "--out", tmp_path / "o"])
+    line = one_line_error(code, capsys.readouterr().err, 2)
+    assert "controller.schedule_speeds_kmh" in line and "one gain set" in line
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

@@ -47,7 +47,7 @@ from .layout import VEHICLE_DOFS, Layout  # noqa: F401  (re-exported: model.Layo
 from .parameters import Parameters
 
 __all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "kmh", "N_INPUTS",
-           "schedule_band", "scheduled_gains"]
+           "schedule_band", "scheduled_gains", "require_one_gain_set"]
 
 
 
@@ -71,6 +71,18 @@ def scheduled_gains(controller, speed_kmh: float) -> dict:
         return dict(kp=c.kp, ki=c.ki, gap_gain=c.gap_gain, gap_rate_gain=c.gap_rate_gain)
     return {k: float(getattr(c, f"schedule_{k}")[i])
             for k in ("kp", "ki", "gap_gain", "gap_rate_gain")}
+
+
+def require_one_gain_set(controller, what: str) -> None:
+    """Refuse (ParameterError) a controller with a gain schedule for ``what``, an analysis
+    of one gain set (the Z-N tuning, the stability study, the modal convergence study):
+    its gains would otherwise be mixed between bands."""
+    if controller.schedule_speeds_kmh:
+        raise ParameterError(
+            f"controller.schedule_speeds_kmh = {list(controller.schedule_speeds_kmh)}: {what} "
+            "analyses one gain set; give a parameter file without a gain schedule (one "
+            "band's gains as controller.kp, ki, gap_gain, gap_rate_gain)",
+            argument="params")
 
 
 def mode_shape_function(span_length: float, n_modes: int) -> ca.Function:

@@ -46,7 +46,10 @@ def modal_convergence_study(params: prm.Parameters, *, modes=(2, 3, 4, 5, 6, 7),
                             progress=None) -> list[dict]:
     """One row per modes-per-span count (see the module docstring); gains from
     ``params.controller``; responses at ``speeds_kmh`` (aero on) with step ``dt`` (s)."""
+    from ..physics.model import require_one_gain_set
+
     c = params.controller
+    require_one_gain_set(c, "the modal convergence study")
     gains = dict(kp=c.kp, ki=c.ki, kd=c.kd)
     rows = []
     for n in modes:

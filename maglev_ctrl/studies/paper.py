@@ -43,6 +43,7 @@ from ..errors import MaglevError
 from ..files import atomic_folder, write_json, write_netcdf, write_text
 from ..physics import irregularity as irr
 from ..physics import parameters as prm
+from ..physics.model import require_one_gain_set
 from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_checks import step_size_check
@@ -514,6 +515,7 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     from .sweep import check_scheduler
 
     seed_list = study_seeds(params, seeds)
+    require_one_gain_set(params.controller, "the paper study's Z-N tuning")
     check_scheduler(scheduler, workers)   # before any work: nothing written for a bad one
     second = pdz.second_design(gains, design, params)
     out, timings, t0 = Path(out), {}, time.perf_counter()

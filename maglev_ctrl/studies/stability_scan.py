@@ -112,6 +112,9 @@ def _with_gains(params: prm.Parameters, gains: dict | None) -> prm.Parameters:
 def study_loop(params: prm.Parameters, gains: dict | None) -> tuple[prm.Parameters, dict, float]:
     """``(params with the gains in, the gains, the derivative filter time constant in s)``:
     what every study function starts from."""
+    from ..physics.model import require_one_gain_set
+
+    require_one_gain_set(params.controller, "the stability study")
     params = _with_gains(params, gains)
     return params, loop_gains(params), params.controller.derivative_filter_s
 
