@@ -112,7 +112,14 @@ def design_params(second: SecondDesign, tuned: prm.Parameters, out: Path,
     its feasibility, binding constraints and time, s)."""
     if second.kind == "file":
         p = tuned.replace(controller=second.params.controller)
-        return p, dict(source="file", path=second.path, label=second.label, gains=gains_of(p))
+        c, label, extra = p.controller, second.label, {}
+        if c.schedule_speeds_kmh:          # each run takes its speed's band (Model.run_inputs)
+            extra = dict(schedule={k: list(getattr(c, f"schedule_{k}")) for k in
+                                   ("speeds_kmh", "kp", "ki", "gap_gain", "gap_rate_gain")})
+            label += (" with a gain schedule switching at " + ", ".join(
+                f"{v:g}" for v in c.schedule_speeds_kmh) + " km/h (every run uses its speed's "
+                "band; the gains shown are the file's scalar fields)")
+        return p, dict(source="file", path=second.path, label=label, gains=gains_of(p), **extra)
     from ..design.robust_design import robust_design
     from ..design.robust_report import write as write_design
 
