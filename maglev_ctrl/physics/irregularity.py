@@ -16,7 +16,9 @@ Everything is drawn from ``numpy.random.default_rng(seed)``: same seed, same pro
 
 from __future__ import annotations
 
+import hashlib
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi as ca
@@ -24,7 +26,8 @@ import numpy as np
 
 from .parameters import Irregularity
 
-__all__ = ["psd", "Components", "sample", "profile_function", "evaluate", "HermiteProfile"]
+__all__ = ["psd", "Components", "sample", "profile_function", "evaluate", "HermiteProfile",
+           "tabulated"]
 
 
 def psd(omega, ir: Irregularity):
@@ -84,6 +87,30 @@ def evaluate(fun: ca.Function, x) -> tuple[np.ndarray, np.ndarray]:
     flat = x.reshape(1, -1)
     r, drdx = fun(flat)                 # a Function called on many columns maps over them
     return np.asarray(r).reshape(x.shape), np.asarray(drdx).reshape(x.shape)
+
+
+#: tabulated profiles of this process (:func:`tabulated`), least recently used out
+_tables: "OrderedDict[tuple, HermiteProfile]" = OrderedDict()
+TABLES_KEPT = 64
+
+
+def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float) -> "HermiteProfile":
+    """:class:`HermiteProfile` of ``fun`` on ``[x_lo, x_hi]``, computed once per process for
+    the same profile and grid (keyed by a hash of the serialised Function, so any change of
+    the profile is a new table). Models that differ in anything but the rail (aerodynamic
+    tables, modes, gains, the re-checks of a study) share their seed's table, and worker
+    processes forked after a table was made inherit it: a new seed costs 0.4 s of
+    tabulation for the preset, ten crossings at 700 km/h."""
+    key = (hashlib.sha1(fun.serialize().encode()).hexdigest(), float(x_lo), float(x_hi),
+           float(spacing))
+    table = _tables.get(key)
+    if table is None:
+        table = _tables[key] = HermiteProfile(fun, x_lo, x_hi, spacing)
+        while len(_tables) > TABLES_KEPT:
+            _tables.popitem(last=False)
+    else:
+        _tables.move_to_end(key)
+    return table
 
 
 class HermiteProfile:

@@ -202,8 +202,8 @@ class Model:
         extent = float(self.offsets.max() - self.offsets.min())
         lo = self.x_front_start - extent - 1.0
         hi = g.n_spans * g.span_length_m + s.departure_m + extent + 1.0
-        return irr.HermiteProfile(self.rail_irregularity, lo, hi,
-                                  self.params.irregularity.wavelength_min_m / 50.0)
+        return irr.tabulated(self.rail_irregularity, lo, hi,
+                             self.params.irregularity.wavelength_min_m / 50.0)
 
     def mass_diagonal(self, n_spans: int | None = None) -> np.ndarray:
         """Diagonal of M for ``q`` (kg, kg m^2, then modal masses m L/2) for ``n_spans`` spans

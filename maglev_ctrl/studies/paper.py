@@ -383,6 +383,17 @@ def _first_seed_checks(tuned: prm.Parameters, ds: xr.Dataset, failed: list[dict]
     return sc
 
 
+def tabulate_seeds(params: prm.Parameters, seeds) -> None:
+    """Tabulate the rail profile of each seed in this process (``physics.irregularity.
+    tabulated``) before the sweeps: the worker processes forked by every sweep of the study
+    (main, sensitivity, re-checks, second design) inherit the tables instead of computing
+    each seed's again (0.4 s a seed and worker for the preset)."""
+    from ..physics.model import Model
+
+    for seed in seeds:
+        Model(params.replace(**{"irregularity.seed": int(seed)})).rail_irregularity_fast
+
+
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
                  workers, scheduler, progress, part: str = "sweep") -> dict:
     """One design's main sweep (100-700 km/h, every 5 km/h, 100 with ``quick``; aero on and
@@ -393,6 +404,7 @@ def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: b
     from .sweep import run_sweep
 
     tm, t1 = {}, time.perf_counter()
+    tabulate_seeds(p, seed_list)
     ds = run_sweep(p, np.arange(100.0, 700.01, 100.0 if quick else 5.0), aero=("on", "off"),
                    seeds=seed_list, out=out / "sweep_runs", workers=workers,
                    scheduler=scheduler, progress=progress)
