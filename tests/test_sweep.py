@@ -238,6 +238,27 @@ def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
     assert "--scheduler" in line
 
 
+def test_the_next_sweep_of_a_process_still_forks(tmp_path):
+    """A study runs several sweeps in one process: after the first (its progress bar shown
+    or not) no thread is left behind, so the next pool forks again (inheriting the compiled
+    step and the rail tables) instead of spawning fresh workers. In a subprocess: this one
+    may hold other tests' threads."""
+    code = (
+        "import json, threading\n"
+        "from maglev_ctrl import run_sweep\n"
+        "from maglev_ctrl.physics.parameters import loads\n"
+        "p = loads('[guideway]\\nn_spans = 2\\n')\n"
+        f"for i, show in enumerate((True, False, True)):\n"
+        f"    run_sweep(p, [300.0, 400.0], aero='both', out=r'{tmp_path}/s%d' % i, workers=2,"
+        " progress=show)\n"
+        f"print(threading.active_count(), [json.load(open(r'{tmp_path}/s%d/summary.json' % i))"
+        "['executor']['start_method'] for i in range(3)])\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split("\n")[-2] == "1 ['fork', 'fork', 'fork']", proc.stdout
+
+
 # ---- Dask (last: a client leaves threads behind in this process) --------------------------------
 
 @pytest.mark.slow

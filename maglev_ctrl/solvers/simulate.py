@@ -201,6 +201,7 @@ def _progress_bar(progress: bool | None, total: int, integrator: str):
         return
     from tqdm import tqdm
 
+    tqdm.monitor_interval = 0           # no monitor thread left behind: sweep._Progress.started
     bar = tqdm(total=total, desc=integrator, unit="step", file=sys.stderr, leave=False,
                delay=0.0 if progress is True else PROGRESS_DELAY_S, mininterval=0.5,
                dynamic_ncols=True)

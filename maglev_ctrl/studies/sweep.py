@@ -358,9 +358,12 @@ class _Progress:
         self.bar = None
 
     def started(self):
-        """Called once the workers exist (tqdm's monitor thread is then never forked)."""
+        """Called once the workers exist. tqdm's monitor thread is switched off: it would
+        outlive the bar, and a parent with a second thread forks no more (``sweep_exec.
+        start_method``): every later sweep of a study would spawn fresh workers."""
         from tqdm import tqdm
 
+        tqdm.monitor_interval = 0
         self.bar = tqdm(total=len(self.plan.tasks), desc="sweep", unit="run",
                         disable=not self.show, dynamic_ncols=True, mininterval=0.5,
                         file=sys.stderr)
