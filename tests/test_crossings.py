@@ -400,3 +400,41 @@ def test_a_pair_drifting_through_the_threshold_with_round_off_is_one_crossing(up
     assert crossings[0].gain == pytest.approx(50.0, abs=1e-3)
     assert crossings[0].omega == pytest.approx(0.05)
     assert windows == ([(0.0, crossings[0].gain)] if up else [(crossings[0].gain, math.inf)])
+
+
+def test_stacked_eigenvalues_are_the_one_by_one_values(plant):
+    """closed_loop_eigenvalues_many (one eigvals call per stack, the sweep's grid) gives the
+    values of closed_loop_eigenvalues bit for bit, P and PI, on every magnet and on some; a
+    stack longer than EIG_BATCH whose first loops have only real eigenvalues stays complex
+    (a real first stack must not drop the later imaginary parts)."""
+    from maglev_ctrl.design.loop import EIG_BATCH, closed_loop_eigenvalues_many
+
+    for loop in (Loop(), Loop(channels=(0, 3), others=(2.0, 50.0, 0.0))):
+        gains = [(k, ki, 0.0) for k in (1e-3, 0.06, 56.25, 130.0) for ki in (0.0, 8165.0)]
+        for ki in (0.0, 8165.0):
+            rows = [g for g in gains if g[1] == ki]
+            many = closed_loop_eigenvalues_many(plant, loop, rows)
+            for g, ev in zip(rows, many):
+                assert np.array_equal(ev, closed_loop_eigenvalues(plant, loop, *g))
+    s = control.ss(control.tf([1], [1, 3, 3, 1]))       # (s + 1)^3: real poles at low gain
+    siso = LinearPlant(control.ss(s.A, s.B, -np.asarray(s.C), -np.asarray(s.D)),
+                       ["x0", "x1", "x2"], ["u"], ["e"], np.zeros(3), {}, 0.0, "approach",
+                       False, 1)
+    ks = np.concatenate([np.full(EIG_BATCH, 1e-6), [5.0]])
+    many = closed_loop_eigenvalues_many(siso, Loop(), [(k, 0.0, 0.0) for k in ks])
+    assert many.dtype == complex
+    assert np.array_equal(many[-1], closed_loop_eigenvalues(siso, Loop(), 5.0).astype(complex))
+    assert abs(many[-1].imag).max() > 1.0
+
+
+def test_sweep_grid_is_the_one_by_one_sweep(plant):
+    """gain_sweep's stacked grid gives the crossings, windows and grid eigenvalues of the
+    same sweep with the eigenvalues one gain at a time (``eig_fun``), bit for bit."""
+    def one(k):
+        return closed_loop_eigenvalues(plant, Loop(), k)
+
+    c1, w1, s1 = gain_sweep(plant, Loop(), k_min=1e-2, k_max=1e3, per_decade=60)
+    c2, w2, s2 = gain_sweep(plant, Loop(), k_min=1e-2, k_max=1e3, per_decade=60, eig_fun=one)
+    assert [c.to_json() for c in c1] == [c.to_json() for c in c2] and w1 == w2
+    assert all(np.array_equal(a, np.asarray(b, complex))
+               for a, b in zip(s1["eigenvalues"], s2["eigenvalues"]))

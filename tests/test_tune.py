@@ -1,6 +1,7 @@
 """Ziegler-Nichols tuning against textbook plants, the physics-notes derivations, and
 nonlinear runs (the linearisation itself: tests/test_linearise.py)."""
 
+import json
 import math
 
 import control
@@ -225,3 +226,76 @@ def test_sweeping_the_integral_gain(plant):
     below = closed_loop_eigenvalues(plant, Loop(), c.kp, 0.99 * k)
     above = closed_loop_eigenvalues(plant, Loop(), c.kp, 1.01 * k)
     assert below.real.max() < 0 < above.real.max()
+
+
+def _square(x):
+    return x * x
+
+
+def _fail_in_child(parent_pid):
+    import os
+    if os.getpid() != parent_pid:
+        raise RuntimeError("child")
+    return "parent"
+
+
+def _die_in_child(parent_pid):
+    import os
+    if os.getpid() != parent_pid:
+        os._exit(3)                      # the child dies without a word
+    return "parent"
+
+
+def _pid_after(seconds):
+    import os
+    import time
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def _unpicklable(parent_pid):
+    import os
+    return lambda: "parent" if os.getpid() == parent_pid else "child"
+
+
+def test_run_jobs_parallel_is_serial():
+    """run_jobs gives every slot its task's value, the same with the forked child as
+    without, in slot order; stage messages come in job order, each once."""
+    import os
+    from functools import partial
+
+    from maglev_ctrl.design.jobs import Job, run_jobs
+
+    jobs = [Job(f"stage {i}" if i % 3 == 0 else "", [((i, j), partial(_square, 10 * i + j))
+                                                     for j in range(2)]) for i in range(40)]
+    seen = []
+    par = run_jobs(jobs, parallel=True, progress=seen.append)
+    ser = run_jobs(jobs, parallel=False)
+    assert par == ser == {(i, j): (10 * i + j) ** 2 for i in range(40) for j in range(2)}
+    assert seen == [f"stage {i}" for i in range(0, 40, 3)]
+    # the forked child takes its share (jobs of 50 ms: both processes take some)
+    pids = run_jobs([Job("", [(i, partial(_pid_after, 0.05))]) for i in range(12)])
+    assert os.getpid() in pids.values() and len(set(pids.values())) == 2
+    # a job that fails or dies in the child is computed by the parent
+    for fn in (_fail_in_child, _die_in_child):
+        jobs = [Job("", [(i, partial(fn, os.getpid()))]) for i in range(6)]
+        assert run_jobs(jobs, parallel=True) == {i: "parent" for i in range(6)}
+    # values the child cannot send back: computed by the parent
+    jobs = [Job("", [(i, partial(_unpicklable, os.getpid()))]) for i in range(6)]
+    assert {i: f() for i, f in run_jobs(jobs, parallel=True).items()} == {
+        i: "parent" for i in range(6)}
+    # a task's exception reaches the caller, as without the child
+    with pytest.raises(ZeroDivisionError):
+        run_jobs([Job("", [(0, partial(divmod, 1, 0))]), Job("", [(1, partial(_square, 2))])])
+
+
+def test_tune_parallel_equals_serial():
+    """tune with the forked child: zn.json's every number the serial tuning's, bit for bit
+    (the other operating points, the over-girder points of both models, the paper's rows)."""
+    P = paper().replace(**{"guideway.n_spans": 2})
+    kw = dict(check_speed_kmh=None, positions=3, girder_speeds_kmh=(0.0, 300.0))
+    a = tune(P, parallel=True, **kw).to_json()
+    b = tune(P, parallel=False, **kw).to_json()
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)   # NaN too
+    assert len(a["over_girder"]) == 2 * 2 * 3 and len(a["paper_comparison"]) == 4
+    assert len(a["margins_other_operating_points"]) == 5

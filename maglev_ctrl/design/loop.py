@@ -18,13 +18,12 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
-import scipy.linalg
 
 from ..errors import MaglevError
 from .linearise import LinearPlant
 
 __all__ = ["Loop", "SWEPT_GAINS", "pid_matrices", "pi_controller", "close_loop",
-           "closed_loop_eigenvalues", "loop_frequency_response"]
+           "closed_loop_eigenvalues", "closed_loop_eigenvalues_many", "loop_frequency_response"]
 
 #: the controller gains a sweep can run over (the others held at ``Loop.base``)
 SWEPT_GAINS = ("kp", "ki", "kd")
@@ -61,13 +60,21 @@ class Loop:
     def controller_matrices(self, K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
                             tf: float = 1e-3) -> tuple:
         """(A, B, C, D) of the controller: per magnet an integrator when Ki != 0 and a
-        derivative filter when Kd != 0 (:func:`~maglev_ctrl.linearise.pid_matrices`)."""
-        mats = [pid_matrices(*g, tf=tf) for g in self.channel_gains(K, kp, ki, kd)]
-        return (scipy.linalg.block_diag(*[m[0] for m in mats]) if any(m[0].size for m in mats)
-                else np.zeros((0, 0)),
-                _block_cols([m[1] for m in mats], K, rows=True),
-                _block_cols([m[2] for m in mats], K, rows=False),
-                np.diag([float(m[3][0, 0]) for m in mats]))
+        derivative filter when Kd != 0 (:func:`~maglev_ctrl.linearise.pid_matrices`),
+        stacked block-diagonally (magnet by magnet)."""
+        gains = self.channel_gains(K, kp, ki, kd)
+        blocks = {g: pid_matrices(*g, tf=tf) for g in set(gains)}   # at most two distinct
+        mats = [blocks[g] for g in gains]
+        a = np.concatenate([np.diagonal(m[0]) for m in mats])
+        rows = np.arange(len(a))
+        owner = np.repeat(np.arange(K), [m[1].shape[0] for m in mats])
+        A = np.zeros((len(a), len(a)))
+        A[rows, rows] = a
+        B = np.zeros((len(a), K))
+        B[rows, owner] = np.concatenate([m[1][:, 0] for m in mats])
+        C = np.zeros((K, len(a)))
+        C[owner, rows] = np.concatenate([m[2][0, :] for m in mats])
+        return A, B, C, np.diag([float(m[3][0, 0]) for m in mats])
 
     def frequency_response(self, K: int, omega: np.ndarray, kp: float, ki: float = 0.0,
                            kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
@@ -79,22 +86,6 @@ class Loop:
         idx = np.arange(K)
         out[:, idx, idx] = c
         return out
-
-
-def _block_cols(blocks, K, rows):
-    """Stack per-magnet B (n_i x 1) or C (1 x n_i) blocks block-diagonally."""
-    n = sum(b.shape[0] if rows else b.shape[1] for b in blocks)
-    M = np.zeros((n, K)) if rows else np.zeros((K, n))
-    i = 0
-    for k, b in enumerate(blocks):
-        m = b.shape[0] if rows else b.shape[1]
-        if rows:
-            M[i:i + m, k] = b[:, 0] if m else 0
-        else:
-            M[k, i:i + m] = b[0, :] if m else 0
-        i += m
-    return M
-
 
 
 def pid_matrices(kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) -> tuple:
@@ -117,10 +108,10 @@ def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
                   tf: float = 1e-3) -> control.StateSpace:
     """The same PI(D) on every one of K magnets (:func:`pid_matrices`), as a StateSpace."""
     A, B, C, D = pid_matrices(kp, ki, kd, tf)
-    I = np.eye(K)
+    eye = np.eye(K)
     if A.size == 0:
-        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), D[0, 0] * I)
-    return control.ss(np.kron(I, A), np.kron(I, B), np.kron(I, C), D[0, 0] * I)
+        return control.ss(np.zeros((0, 0)), np.zeros((0, K)), np.zeros((K, 0)), D[0, 0] * eye)
+    return control.ss(np.kron(eye, A), np.kron(eye, B), np.kron(eye, C), D[0, 0] * eye)
 
 
 def close_loop(plant: LinearPlant, controller: control.StateSpace,
@@ -143,13 +134,49 @@ def close_loop(plant: LinearPlant, controller: control.StateSpace,
         for k in channels:
             mask[k, k] = 1.0
         B = B @ mask
-    return np.block([[A + B @ Dc @ Ce, B @ Cc], [Bc @ Ce, Ac]])
+    n, nc = A.shape[0], Ac.shape[0]
+    out = np.empty((n + nc, n + nc), dtype=np.result_type(A, B, Ce, Ac, Bc, Cc, Dc))
+    out[:n, :n] = A + B @ Dc @ Ce
+    out[:n, n:] = B @ Cc
+    out[n:, :n] = Bc @ Ce
+    out[n:, n:] = Ac
+    return out
 
 
 def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float = 0.0,
                             kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
     """Eigenvalues (1/s) of the loop closed with the given gains."""
     return np.linalg.eigvals(close_loop(plant, loop.controller_matrices(plant.K, kp, ki, kd, tf)))
+
+
+#: closed loops whose eigenvalues one LAPACK call takes at once (memory: 256 N^2 values)
+EIG_BATCH = 256
+
+
+def closed_loop_eigenvalues_many(plant: LinearPlant, loop: Loop, gains, tf: float = 1e-3) -> np.ndarray:
+    """:func:`closed_loop_eigenvalues` for each ``(kp, ki, kd)`` of ``gains``, shape
+    (len(gains), N): every closed loop is built as there and their eigenvalues are taken in
+    stacks of ``EIG_BATCH`` (one ``eigvals`` call each; the same LAPACK routine matrix by
+    matrix, so the same values). All rows must give loops of one size (the same
+    controller states: Ki, Kd zero or not alike)."""
+    gains = list(gains)
+    pl = _Plant(plant)
+    out = None
+    for start in range(0, len(gains), EIG_BATCH):
+        stack = np.array([close_loop(pl, loop.controller_matrices(pl.K, *g, tf=tf))
+                          for g in gains[start:start + EIG_BATCH]])
+        ev = np.linalg.eigvals(stack)
+        # complex always: a stack whose eigenvalues are all real comes back real
+        out = np.empty((len(gains), ev.shape[1]), complex) if out is None else out
+        out[start:start + len(ev)] = ev
+    return out if out is not None else np.zeros((0, 0), complex)
+
+
+class _Plant:
+    """A plant's A, B, Ce and K read once (``LinearPlant`` converts them on every access)."""
+
+    def __init__(self, plant: LinearPlant):
+        self.A, self.B, self.Ce, self.K = plant.A, plant.B, plant.Ce, plant.K
 
 
 
@@ -164,10 +191,16 @@ def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, k
     Cs = loop.frequency_response(plant.K, omega, kp, ki, kd, tf)
     n = A.shape[0]
     out = np.empty((len(omega), plant.K, plant.K), complex)
-    eye = np.eye(n)
+    diag = np.arange(n)
+    M = np.empty((min(len(omega), 256), n, n), complex)
     for start in range(0, len(omega), 256):          # batched solves, bounded memory
         w = omega[start:start + 256]
-        X = np.linalg.solve(1j * w[:, None, None] * eye[None] - A[None], B[None])
+        # j w I - A, the same values as that expression: real 0 - A, imaginary w on the diagonal
+        m = M[:len(w)]
+        m.real = 0.0 - A
+        m.imag = 0.0
+        m.imag[:, diag, diag] = w[:, None]
+        X = np.linalg.solve(m, B[None])
         out[start:start + 256] = Cs[start:start + 256] @ (Ce[None] @ X)
     return out
 

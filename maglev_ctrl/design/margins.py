@@ -18,7 +18,7 @@ from .crossings import _n_unstable
 from .linearise import LinearPlant
 from .loop import Loop, closed_loop_eigenvalues, loop_frequency_response
 
-__all__ = ["Margins", "margins", "gain_window"]
+__all__ = ["Margins", "margins", "gain_window", "operating_key", "margins_kept"]
 
 
 @dataclass
@@ -64,7 +64,7 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
         omega = np.logspace(-2, 5, 3000)
     G = loop_frequency_response(plant, loop, omega, kp, ki, kd, tf)
     L = -G
-    loci = np.array([np.linalg.eigvals(m) for m in L])
+    loci = np.linalg.eigvals(L).astype(complex, copy=False)    # one call for the stack
     mags = np.sort(np.abs(loci), axis=1)
     pm, dm, cross = math.inf, math.inf, []
     for j in range(mags.shape[1]):
@@ -75,8 +75,8 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
             w = float(np.exp(np.log(omega[i]) + t * (np.log(omega[i + 1]) - np.log(omega[i]))))
             Lw = -loop_frequency_response(plant, loop, np.array([w]), kp, ki, kd, tf)[0]
             lam = np.linalg.eigvals(Lw)
-            l = lam[np.argmin(np.abs(np.abs(lam) - 1))]
-            theta = float(np.angle(l))                              # (-pi, pi]
+            near = lam[np.argmin(np.abs(np.abs(lam) - 1))]
+            theta = float(np.angle(near))                            # (-pi, pi]
             pm = min(pm, abs(math.degrees(math.pi - abs(theta))))
             lag = (theta - math.pi) % (2 * math.pi)                  # extra lag to reach -1
             dm = min(dm, lag / w)
@@ -85,6 +85,28 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
     ms = float(np.max(np.linalg.svd(S, compute_uv=False)[:, 0]))
     return Margins(float(gm_lo), float(gm_hi), float(pm), float(dm), ms, max_re,
                    _distinct(cross), omega, loci)
+
+
+def operating_key(model, speed_kmh: float, at, aero: bool) -> tuple:
+    """The key of one linearisation of ``model`` (the object: a model with other modes per
+    span is another key): speed (km/h), the position ("approach" or x/L, "midspan" = 0.5:
+    the same mode shapes) and whether the aerodynamic load is on (never at standstill)."""
+    s = 0.5 if at == "midspan" else at if at == "approach" else float(at)
+    return id(model), float(speed_kmh), s, bool(aero) and speed_kmh > 0
+
+
+def margins_kept(cache: dict | None, key: tuple, plant: LinearPlant, loop: Loop, kp: float,
+                 ki: float, kd: float = 0.0, tf: float = 1e-3) -> Margins:
+    """:func:`margins`, kept in ``cache`` (a dict, or None: not kept) under ``key``
+    (:func:`operating_key` of ``plant``) and the gains, so that one tuning computes the
+    margins of one operating point once (the tuning's other points and the over-girder
+    check share midspan at 0, 300 and 700 km/h)."""
+    if cache is None:
+        return margins(plant, loop, kp, ki, kd, tf)
+    full = (key, loop, float(kp), float(ki), float(kd), float(tf))
+    if full not in cache:
+        cache[full] = margins(plant, loop, kp, ki, kd, tf)
+    return cache[full]
 
 
 def gain_window(eig_alpha, lo: float = 1e-4, hi: float = 1e4, per_decade: int = 100) -> tuple:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -24,11 +25,11 @@ from ..errors import MaglevError
 from ..physics.model import Model
 from .linearise import linearize
 from .loop import Loop
-from .margins import margins
+from .margins import margins_kept, operating_key
 from .modes import ModeDescription, closed_loop_modes, describe_mode
 
 __all__ = ["GirderPoint", "over_girder", "DESIGN_SPEEDS_KMH", "girder_modes", "nearest_girder_mode",
-           "modal_convergence", "with_more_modes"]
+           "modal_convergence", "with_more_modes", "girder_tasks", "girder_stage", "more_modes"]
 
 #: speeds of the over-girder check by default, km/h (standstill: the self-excited case)
 DESIGN_SPEEDS_KMH = (0.0, 300.0, 500.0, 700.0)
@@ -84,7 +85,7 @@ def nearest_girder_mode(model: Model, f_hz: float, rel: float = 0.05):
 
 
 def _point(model: Model, loop: Loop, g: dict, tf: float, position: float, speed: float,
-           aero: bool) -> GirderPoint:
+           aero: bool, cache: dict | None = None) -> GirderPoint:
     nm = model.layout.n_modes
     try:
         pl = linearize(model, speed, float(position), aero=aero and speed > 0)
@@ -100,36 +101,60 @@ def _point(model: Model, loop: Loop, g: dict, tf: float, position: float, speed:
         nan = math.nan
         return GirderPoint(float(position), speed, nm, modes.coupled_max_real, 1.0, 1.0, nan,
                            nan, nan, worst, *near)
-    m = margins(pl, loop, g["kp"], g["ki"], g["kd"], tf)
+    m = margins_kept(cache, operating_key(model, speed, float(position), aero), pl, loop,
+                     g["kp"], g["ki"], g["kd"], tf)
     return GirderPoint(float(position), speed, nm, modes.coupled_max_real, m.gm_lower,
                        m.gm_upper, m.pm_deg, m.delay_margin_s, m.ms, worst, *near)
 
 
-def over_girder(model: Model, gains: dict, *, speeds_kmh=DESIGN_SPEEDS_KMH, positions: int = 17,
-                aero: bool = True, loop: Loop | None = None, progress=None) -> list[GirderPoint]:
-    """The loop closed with ``gains`` (kp, ki, kd) at ``positions`` frozen positions x/L =
-    0 ... 1 along a span, at each of ``speeds_kmh`` (aero on at speed), on ``model`` (its
-    modes per span and damping). ``progress(msg)`` is called once per speed."""
+def girder_tasks(model: Model, gains: dict, *, speeds_kmh=DESIGN_SPEEDS_KMH,
+                 positions: int = 17, aero: bool = True, loop: Loop | None = None,
+                 cache: dict | None = None) -> list[tuple]:
+    """The points of :func:`over_girder` as ``(speed km/h, x/L, task)``, in its order: each
+    ``task()`` computes one :class:`GirderPoint` (independent of the others: any process
+    may compute any of them)."""
     if positions < 2:
         raise MaglevError(f"positions = {positions}: at least 2 (x/L = 0 and 1)",
                           argument="positions")
     loop = loop or Loop()
     tf = model.params.controller.derivative_filter_s
     g = dict(kp=gains["kp"], ki=gains["ki"], kd=gains.get("kd", 0.0))
+    return [(float(v), float(s), partial(_point, model, loop, g, tf, s, float(v), aero, cache))
+            for v in speeds_kmh for s in np.linspace(0, 1, positions)]
+
+
+def over_girder(model: Model, gains: dict, *, speeds_kmh=DESIGN_SPEEDS_KMH, positions: int = 17,
+                aero: bool = True, loop: Loop | None = None, progress=None,
+                cache: dict | None = None) -> list[GirderPoint]:
+    """The loop closed with ``gains`` (kp, ki, kd) at ``positions`` frozen positions x/L =
+    0 ... 1 along a span, at each of ``speeds_kmh`` (aero on at speed), on ``model`` (its
+    modes per span and damping). ``progress(msg)`` is called once per speed; ``cache``:
+    margins already computed (:func:`~maglev_ctrl.design.margins.margins_kept`)."""
+    tasks = girder_tasks(model, gains, speeds_kmh=speeds_kmh, positions=positions, aero=aero,
+                         loop=loop, cache=cache)
     out = []
-    for v in speeds_kmh:
-        if progress:
-            progress(f"over the girder at {v:g} km/h ({model.layout.n_modes} modes per span)")
-        out += [_point(model, loop, g, tf, s, float(v), aero) for s in np.linspace(0, 1, positions)]
+    for i, (v, _, task) in enumerate(tasks):
+        if progress and i % positions == 0:
+            progress(girder_stage(model, v))
+        out.append(task())
     return out
+
+
+def girder_stage(model: Model, speed_kmh: float) -> str:
+    """The progress message of the over-girder check at one speed."""
+    return f"over the girder at {speed_kmh:g} km/h ({model.layout.n_modes} modes per span)"
+
+
+def more_modes(model: Model, extra: int = 1) -> Model:
+    """The same model with ``extra`` more girder modes per span."""
+    P = model.params
+    return Model(P.replace(**{"guideway.modes_per_span": P.guideway.modes_per_span + extra}))
 
 
 def with_more_modes(model: Model, gains: dict, *, extra: int = 1, **kw) -> list[GirderPoint]:
     """:func:`over_girder` on ``model`` and on the same model with ``extra`` more girder
     modes per span (the modal-convergence re-check); keywords as for :func:`over_girder`."""
-    P = model.params
-    more = Model(P.replace(**{"guideway.modes_per_span": P.guideway.modes_per_span + extra}))
-    return over_girder(model, gains, **kw) + over_girder(more, gains, **kw)
+    return over_girder(model, gains, **kw) + over_girder(more_modes(model, extra), gains, **kw)
 
 
 def modal_convergence(points: list[GirderPoint]) -> list[dict]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from functools import partial
 
 import control
 import numpy as np
@@ -18,14 +19,16 @@ from ..errors import MaglevError
 from ..physics import parameters as prm
 from ..physics.model import Model
 from .crossings import RULES, UltimatePoint, apply_rule, ultimate_point
+from .jobs import Job, run_jobs, start_jobs
 from .linearise import LinearPlant, linearize
 from .loop import Loop, close_loop, closed_loop_eigenvalues
-from .margins import Margins, margins
-from .over_girder import DESIGN_SPEEDS_KMH, GirderPoint, modal_convergence, with_more_modes
+from .margins import Margins, margins, margins_kept, operating_key
+from .over_girder import (DESIGN_SPEEDS_KMH, GirderPoint, girder_stage, girder_tasks,
+                          modal_convergence, more_modes)
 from .verdict import girder_failures, judge, margin_shortfalls
 
 __all__ = ["Tuning", "tune", "paper_comparison", "step_responses", "nonlinear_check",
-           "margins_elsewhere", "assumptions", "NonlinearCheck"]
+           "margins_elsewhere", "elsewhere_tasks", "assumptions", "NonlinearCheck"]
 
 
 @dataclass
@@ -182,34 +185,53 @@ def tune(params: prm.Parameters, *, rule: str = "zn-pi", speed_kmh: float = 0.0,
          at: str = "approach", loop: Loop | None = None, check_speed_kmh: float | None = 300.0,
          check_aero: bool = True, window_containing: float | None = None,
          with_paper: bool = True, positions: int = 17,
-         girder_speeds_kmh=DESIGN_SPEEDS_KMH, progress=None) -> Tuning:
+         girder_speeds_kmh=DESIGN_SPEEDS_KMH, progress=None, parallel: bool = True) -> Tuning:
     """The whole tuning workflow (see module docstring); ``check_speed_kmh=None`` skips the
     nonlinear run. The tuned loop is checked at ``positions`` frozen positions over a girder
     at each of ``girder_speeds_kmh``, with the model's modes per span and with one more
-    (``positions=0``: not checked), and judged by :mod:`~maglev_ctrl.design.verdict`."""
+    (``positions=0``: not checked), and judged by :mod:`~maglev_ctrl.design.verdict`.
+    ``parallel``: the independent checks (other operating points, over-girder points,
+    nonlinear runs, the paper's equations) are shared with one forked process
+    (:func:`run_jobs`: the same numbers as computed here alone)."""
     if rule not in RULES:
         raise MaglevError(f"rule = {rule!r} does not exist: choose one of {', '.join(RULES)}",
                           argument="rule")
+    from ..physics.model import require_one_gain_set
+
+    require_one_gain_set(params.controller, "the Ziegler-Nichols tuning")
     step = progress or (lambda msg: None)
     loop = described_loop(loop or Loop(), params)
-    model = Model(params)
-    step("linearising")
-    plant = linearize(model, speed_kmh, at)
-    step("sweeping the proportional gain")
-    up = ultimate_point(plant, loop, window_containing=window_containing)
-    tuning = Tuning(params, plant, loop, up, rule, None, None, None, None)
-    if up.applicable:
-        _verify(tuning, model, check_speed_kmh, check_aero, positions, girder_speeds_kmh, step)
-    if with_paper:
-        step("the paper's equations side by side")
-        tuning.paper = paper_comparison(params, tuning)
+    # the paper's equations need no gains: started first (a child computes them meanwhile)
+    paper = start_jobs([Job("the paper's equations side by side" if i == 0 else "",
+                            [(("paper", i), partial(_paper_row, params, name, over))])
+                        for i, (name, over) in enumerate(_paper_cases() if with_paper else [])],
+                       parallel=parallel)
+    try:
+        model = Model(params)
+        step("linearising")
+        plant = linearize(model, speed_kmh, at)
+        step("sweeping the proportional gain")
+        up = ultimate_point(plant, loop, window_containing=window_containing)
+        tuning = Tuning(params, plant, loop, up, rule, None, None, None, None)
+        jobs: list[Job] = []
+        if up.applicable:
+            jobs += _verify(tuning, model, check_speed_kmh, check_aero, positions,
+                            girder_speeds_kmh, step)
+        got = run_jobs(jobs, parallel=parallel, progress=step)
+        got.update(paper.finish(step))
+    finally:
+        paper.cancel()
+    _collect(tuning, got)
+    if with_paper and tuning.gains:
+        tuning.paper.append(_design_row(params, tuning))
     tuning.verdict, tuning.verdict_reasons = _judge(tuning)
     return tuning
 
 
 def _verify(t: Tuning, model: Model, check_speed_kmh, check_aero, positions, girder_speeds,
-            step) -> None:
-    """Gains from the rule, then every check of the tuned loop, into ``t``."""
+            step) -> list[Job]:
+    """Gains from the rule and the checks at the tuning point into ``t``; the other checks
+    as jobs (:func:`_collect` puts their results into ``t``), the longest first."""
     params, plant, loop, up = t.params, t.plant, t.loop, t.ultimate
     tf = params.controller.derivative_filter_s
     t.gains = gains = apply_rule(t.rule, up.K_cr, up.T_cr)
@@ -218,22 +240,64 @@ def _verify(t: Tuning, model: Model, check_speed_kmh, check_aero, positions, gir
     step("margins")
     t.margins = margins(plant, loop, gains["kp"], gains["ki"], gains["kd"], tf)
     t.responses = step_responses(plant, loop, gains, tf)
-    step("margins at other operating points")
-    t.other_points = margins_elsewhere(model, loop, gains, tf, plant)
-    if positions:
-        t.over_girder = with_more_modes(model, gains, speeds_kmh=girder_speeds,
-                                        positions=positions, loop=loop, progress=step)
+    jobs = []
     if check_speed_kmh is not None:
-        step(f"nonlinear check at {check_speed_kmh:g} km/h")
         # a PID's derivative filter is a state of the nonlinear model only when kd > 0
         check_model = (model if not gains["kd"] or model.layout.derivative
                        else Model(params.replace(**{"controller.kd": gains["kd"]})))
-        t.nonlinear = nonlinear_check(check_model, gains, check_speed_kmh, check_aero)
+        jobs.append(Job(f"nonlinear check at {check_speed_kmh:g} km/h", [(("nonlinear",), partial(
+            nonlinear_check, check_model, gains, check_speed_kmh, check_aero))]))
         limit = params.verdict.check_voltage_limit_V
         if math.isfinite(limit) and limit < check_model.params.magnet.voltage_limit_V:
-            step(f"nonlinear check with a {limit:g} V amplifier")
-            limited = Model(check_model.params.replace(**{"magnet.voltage_limit_V": limit}))
-            t.nonlinear_limited = nonlinear_check(limited, gains, check_speed_kmh, check_aero)
+            jobs.append(Job(f"nonlinear check with a {limit:g} V amplifier", [(
+                ("nonlinear_limited",), partial(_limited_check, check_model, limit, gains,
+                                                check_speed_kmh, check_aero))]))
+    cache: dict = {}          # margins per operating point, shared with the over-girder check
+    others = elsewhere_tasks(model, loop, gains, tf, plant, cache)
+    girder = []
+    if positions:
+        for m in (model, more_modes(model)):
+            tasks = girder_tasks(m, gains, speeds_kmh=girder_speeds, positions=positions,
+                                 loop=loop, cache=cache)
+            girder += [(girder_stage(m, v) if i % positions == 0 else "", operating_key(
+                m, v, s, True), task) for i, (v, s, task) in enumerate(tasks)]
+    # a point of the other operating points that is an over-girder point too (midspan at
+    # 0, 300, 700 km/h) is one job: its margins are computed once
+    twins = {key: i for i, (_, key, _) in enumerate(girder)}
+    stage = "margins at other operating points"
+    for i, (key, task) in enumerate(others):
+        job = Job("" if i else stage, [(("other", i), task)])
+        if key in twins:
+            j = twins.pop(key)
+            job.tasks.append((("girder", j), girder[j][2]))
+        jobs.append(job)
+    jobs += [] if others else [Job(stage, [])]
+    jobs += [Job(msg, [(("girder", j), task)]) for j, (msg, key, task) in enumerate(girder)
+             if key in twins]
+    t.over_girder = [None] * len(girder)
+    t.other_points = [None] * len(others)
+    return jobs
+
+
+def _limited_check(check_model: Model, limit: float, gains: dict, speed_kmh: float,
+                   aero: bool) -> NonlinearCheck:
+    """The nonlinear check with the verdict's amplifier limit (V)."""
+    limited = Model(check_model.params.replace(**{"magnet.voltage_limit_V": limit}))
+    return nonlinear_check(limited, gains, speed_kmh, aero)
+
+
+def _collect(t: Tuning, got: dict) -> None:
+    """The jobs' results (slot -> value) into ``t``."""
+    for slot, value in got.items():
+        if slot[0] == "nonlinear":
+            t.nonlinear = value
+        elif slot[0] == "nonlinear_limited":
+            t.nonlinear_limited = value
+        elif slot[0] == "paper":
+            t.paper.append((slot[1], value))
+        else:
+            getattr(t, "other_points" if slot[0] == "other" else "over_girder")[slot[1]] = value
+    t.paper = [row for _, row in sorted(t.paper, key=lambda r: r[0])]
 
 
 def _judge(t: Tuning) -> tuple[str, list[str]]:
@@ -275,24 +339,36 @@ OTHER_POINTS = ((0.0, "approach", False), (0.0, "midspan", False), (300.0, "appr
 
 
 def margins_elsewhere(model: Model, loop: Loop, gains: dict, tf: float,
-                      plant: LinearPlant) -> list[dict]:
+                      plant: LinearPlant, cache: dict | None = None) -> list[dict]:
     """The tuned loop's margins at the operating points it will meet: standstill, 300 and
     700 km/h (aero on), on the rigid approach and centred on a girder. Points equal to the
-    tuning point or without a trim are skipped / reported as such."""
-    rows = []
-    for v, at, aero in OTHER_POINTS:
-        if v == plant.speed_kmh and at == plant.at and (aero == plant.aero or v == 0.0):
-            continue                       # the tuning point itself (no aero load at rest)
-        row = dict(speed_kmh=v, at=at, aero=aero)
-        try:
-            pl = linearize(model, v, at, aero=aero)
-        except MaglevError as exc:
-            row["error"] = str(exc)
-            rows.append(row)
-            continue
-        row.update(margins(pl, loop, gains["kp"], gains["ki"], gains["kd"], tf).to_json())
-        rows.append(row)
-    return rows
+    tuning point or without a trim are skipped / reported as such. ``cache``: margins kept
+    per operating point (:func:`~maglev_ctrl.design.margins.margins_kept`)."""
+    return [task() for _, task in elsewhere_tasks(model, loop, gains, tf, plant, cache)]
+
+
+def elsewhere_tasks(model: Model, loop: Loop, gains: dict, tf: float, plant: LinearPlant,
+                    cache: dict | None = None) -> list[tuple]:
+    """The rows of :func:`margins_elsewhere` as ``(operating key, task)``: ``task()``
+    computes one row (independent of the others)."""
+    return [(operating_key(model, v, at, aero), partial(_elsewhere_row, model, loop, gains, tf,
+                                                        v, at, aero, cache))
+            for v, at, aero in OTHER_POINTS
+            # the tuning point itself (no aero load at rest) is not repeated
+            if not (v == plant.speed_kmh and at == plant.at and (aero == plant.aero or v == 0.0))]
+
+
+def _elsewhere_row(model: Model, loop: Loop, gains: dict, tf: float, v: float, at: str,
+                   aero: bool, cache: dict | None) -> dict:
+    row = dict(speed_kmh=v, at=at, aero=aero)
+    try:
+        pl = linearize(model, v, at, aero=aero)
+    except MaglevError as exc:
+        row["error"] = str(exc)
+        return row
+    row.update(margins_kept(cache, operating_key(model, v, at, aero), pl, loop, gains["kp"],
+                            gains["ki"], gains["kd"], tf).to_json())
+    return row
 
 
 @dataclass
@@ -345,40 +421,52 @@ def paper_comparison(params: prm.Parameters, design: Tuning | None = None) -> li
     """What the paper's Table 3 gains (Kp 0.043, Ki 0.34) and its K_cr = 0.095, T_cr = 0.15 s
     look like in (a) the printed equations, (b) the physically consistent model with the
     paper's flux-only law, (c) this design."""
-    rows = []
+    rows = [_paper_row(params, name, over) for name, over in _paper_cases()]
+    if design is not None and design.gains:
+        rows.append(_design_row(params, design))
+    return rows
+
+
+def _paper_cases() -> list[tuple[str, dict]]:
+    """(row name, parameter overrides) of the paper's equations' rows."""
     base = dict(**{"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0,
                    "controller.kp": 0.043, "controller.ki": 0.34, "controller.kd": 0.0})
-    cases = [
+    return [
         ("paper's printed equations (paper_literal, flux PI only, no loop delay)",
          dict(base, **{"simulation.paper_literal": True, "controller.loop_delay_s": 0.0})),
         ("physical signs, flux PI only (g_h = g_d = 0), no loop delay",
          dict(base, **{"controller.loop_delay_s": 0.0})),
         ("physical signs, flux PI only (g_h = g_d = 0), with the loop delay", dict(base)),
     ]
-    for name, over in cases:
-        p = params.replace(**over)
-        plant = linearize(Model(p), 0.0, "approach", aero=False)
-        up = ultimate_point(plant)
-        ev = closed_loop_eigenvalues(plant, Loop(), 0.043, 0.34)
-        near0 = ev[np.abs(ev) < 1e-6]
-        rows.append(dict(
-            case=name, crossings=[c.to_json() for c in up.crossings],
-            stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None] for w in up.windows],
-            K_cr=up.K_cr, T_cr=up.T_cr, applicable=up.applicable, reason=up.reason,
-            table3_max_real_eig=float(ev.real.max()),
-            table3_stable=bool(ev.real.max() < -1e-7),
-            neutral_pole_at_zero=bool(len(near0) > 0)))
-    if design is not None and design.gains:
-        rows.append(dict(
-            case=_design_case(params.controller) + design.rule,
-            crossings=[c.to_json() for c in design.ultimate.crossings],
-            stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None]
-                            for w in design.ultimate.windows],
-            K_cr=design.ultimate.K_cr, T_cr=design.ultimate.T_cr, applicable=True,
-            table3_max_real_eig=float(closed_loop_eigenvalues(design.plant, design.loop, 0.043,
-                                                              0.34).real.max()),
-            table3_stable=False, reason=design.ultimate.reason))
-        rows[-1]["table3_stable"] = rows[-1]["table3_max_real_eig"] < -1e-7
-    return rows
 
 
+def _paper_row(params: prm.Parameters, name: str, over: dict) -> dict:
+    """One row of :func:`paper_comparison`: the ultimate point and the Table 3 gains'
+    closed loop of ``params`` with ``over``."""
+    p = params.replace(**over)
+    plant = linearize(Model(p), 0.0, "approach", aero=False)
+    up = ultimate_point(plant)
+    ev = closed_loop_eigenvalues(plant, Loop(), 0.043, 0.34)
+    near0 = ev[np.abs(ev) < 1e-6]
+    return dict(
+        case=name, crossings=[c.to_json() for c in up.crossings],
+        stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None] for w in up.windows],
+        K_cr=up.K_cr, T_cr=up.T_cr, applicable=up.applicable, reason=up.reason,
+        table3_max_real_eig=float(ev.real.max()),
+        table3_stable=bool(ev.real.max() < -1e-7),
+        neutral_pole_at_zero=bool(len(near0) > 0))
+
+
+def _design_row(params: prm.Parameters, design: Tuning) -> dict:
+    """The row of :func:`paper_comparison` of this design (the Table 3 gains on its loop)."""
+    row = dict(
+        case=_design_case(params.controller) + design.rule,
+        crossings=[c.to_json() for c in design.ultimate.crossings],
+        stable_windows=[[w[0], w[1] if math.isfinite(w[1]) else None]
+                        for w in design.ultimate.windows],
+        K_cr=design.ultimate.K_cr, T_cr=design.ultimate.T_cr, applicable=True,
+        table3_max_real_eig=float(closed_loop_eigenvalues(design.plant, design.loop, 0.043,
+                                                          0.34).real.max()),
+        table3_stable=False, reason=design.ultimate.reason)
+    row["table3_stable"] = row["table3_max_real_eig"] < -1e-7
+    return row

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -15,22 +16,29 @@ import numpy as np
 from ..files import atomic_folder, json_clean
 from ..render import closing_sections, fmt, md_table, pyplot, save_figure
 from .crossings import RULES
+from .jobs import Job, run_jobs
 from .loop_plots import LoopView, bode_figure, nyquist_figure
 from .tuning import Tuning
 
 __all__ = ["write", "report_markdown", "over_girder_table", "modal_convergence_table"]
 
 
-def _figures(t: Tuning, folder: Path) -> list[str]:
-    """Every figure of the sheet that the tuning has data for; returns the file names."""
-    names = [_root_locus(t, folder)]
+def _figures(t: Tuning, folder: Path, parallel: bool = False) -> list[str]:
+    """Every figure of the sheet that the tuning has data for; returns the file names. With
+    ``parallel`` (:func:`write`'s default) the figures are drawn by this process and a forked
+    one (:func:`run_jobs`; the same files); without, all here (their Figure objects pass
+    through this process's ``save_figure``)."""
+    draw = [partial(_root_locus, t, folder)]
     if t.margins is not None:
-        names += [_bode(t, folder), _nyquist(t, folder)]
+        draw += [partial(_bode, t, folder), partial(_nyquist, t, folder)]
         if t.responses:
-            names.append(_responses(t, folder))
+            draw.append(partial(_responses, t, folder))
         if t.nonlinear:
-            names.append(_nonlinear_trace(t.nonlinear, folder))
-    return names
+            draw.append(partial(_nonlinear_trace, t.nonlinear, folder))
+    # the Bode figure (its tight layout) takes longest: drawn first
+    order = sorted(range(len(draw)), key=lambda i: i != 1)
+    got = run_jobs([Job("", [(i, draw[i])]) for i in order], parallel=parallel)
+    return [got[i] for i in range(len(draw))]
 
 
 #: marker, colour and legend text of a crossing of each kind (root locus)
@@ -420,11 +428,11 @@ def _paper_side_by_side(t) -> list[str]:
 
 
 
-def write(t: Tuning, out: Path) -> list[str]:
+def write(t: Tuning, out: Path, parallel: bool = True) -> list[str]:
     """zn.json, zn_report.md and figures into ``out`` (atomically: a temp folder, then moved);
-    returns the figure file names."""
+    returns the figure file names. ``parallel``: the figures are drawn on two processes."""
     with atomic_folder(Path(out)) as tmp:
-        figs = _figures(t, tmp)
+        figs = _figures(t, tmp, parallel)
         data = t.to_json()
         (tmp / "zn.json").write_text(json.dumps(json_clean(data), indent=2) + "\n")
         (tmp / "zn_report.md").write_text(report_markdown(t, figs))
