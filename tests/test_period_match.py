@@ -141,3 +141,18 @@ def test_the_handover_gives_the_physical_state_at_resonance(model):
     assert np.max(np.abs(k2 * q_d - q_exact)) < 1e-3 * amp_q
     assert np.max(np.abs(k1 * v_d - v_exact)) < 1e-3 * amp_v
     assert np.max(np.abs(q_d - q_exact)) > 0.015 * amp_q
+
+
+def test_unresolved_modes_are_left_alone(model):
+    """A mode with w dt >= 1 (fewer than 6.3 steps a period) keeps its stiffness: its
+    resonance cannot be carried by the step and the pre-warped static deflection would be
+    more than 9 % off."""
+    from maglev_ctrl.physics.plant import PERIOD_MATCH_MAX_WDT
+
+    w = model.omega_modes
+    dt = 1.01 * PERIOD_MATCH_MAX_WDT / w[1]          # mode 2 just beyond, mode 1 within
+    p = RunInputs(dt_s=dt, period_match=1.0).vector()
+    kf = np.asarray(period_match_factors(model, p)[0]).ravel()
+    x = w[0] * dt / 2
+    assert kf[0] == pytest.approx((np.tan(x) / x) ** 2, rel=1e-12) and kf[0] > 1.01
+    assert kf[1] == 1.0 and kf[2] == 1.0

@@ -221,8 +221,11 @@ def test_a_contact_in_the_step_size_check_is_reported_not_a_crash(tmp_path):
     sweep = [f for f in d["failed_runs"] if f["part"] == "sweep"]
     assert [(f["speed_kmh"], f["aero"], f["status"]) for f in sweep] == [(700.0, "on", "ContactError")]
     assert sweep[0]["time_s"] > 0 and sweep[0]["at_half_step"] == "contact"
-    assert {f["dt_s"] for f in d["failed_runs"] if f["part"] == "step-size check"} == {1e-3, 5e-4, 2.5e-4}
-    assert "## Failed runs" in report and "| sweep | 700 | on | 1 | ContactError |" in report
+    dt = d["step_choice"]["dt_s"]                         # the study's own step (0.5 ms)
+    assert dt == 5e-4 and "the study's choice" in d["step_choice"]["why"]
+    assert {f["dt_s"] for f in d["failed_runs"] if f["part"] == "step-size check"} == {
+        dt, dt / 2, dt / 4}
+    assert "## Failed runs" in report and "| sweep | 700 | on | 0.5 | ContactError |" in report
     v = {x["claim"]: x for x in d["verdicts"]}
     assert v[1]["state"] == "does not hold"              # a contact, confirmed at dt/2
     assert v[2]["state"] == "undetermined" and "700 km/h aero on (ContactError" in v[2]["reason"]

@@ -260,7 +260,22 @@ def _unpicklable(parent_pid):
 
 def test_run_jobs_parallel_is_serial():
     """run_jobs gives every slot its task's value, the same with the forked child as
-    without, in slot order; stage messages come in job order, each once."""
+    without, in slot order; stage messages come in job order, each once; the child takes
+    its share; failures in it are redone by the parent. In a fresh process: the child is
+    forked only from a process without other threads, and this one may hold other tests'
+    (a Dask client's)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+            "import test_tune; test_tune._check_run_jobs(); print('checked')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("checked"), proc.stderr
+
+
+def _check_run_jobs():
     import os
     from functools import partial
 
@@ -285,8 +300,12 @@ def test_run_jobs_parallel_is_serial():
     assert {i: f() for i, f in run_jobs(jobs, parallel=True).items()} == {
         i: "parent" for i in range(6)}
     # a task's exception reaches the caller, as without the child
-    with pytest.raises(ZeroDivisionError):
+    try:
         run_jobs([Job("", [(0, partial(divmod, 1, 0))]), Job("", [(1, partial(_square, 2))])])
+    except ZeroDivisionError:
+        pass
+    else:
+        raise AssertionError("the task's ZeroDivisionError did not reach the caller")
 
 
 def test_tune_parallel_equals_serial():

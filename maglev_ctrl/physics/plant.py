@@ -216,6 +216,10 @@ def core_function(model) -> ca.Function:
                        ["Fv", "ydot", "G", "h", "V", "i", "e"])
 
 
+#: the largest w_n dt of a girder mode that is pre-warped (:func:`period_match_factors`)
+PERIOD_MATCH_MAX_WDT = 1.0
+
+
 def period_match_factors(model, p) -> tuple:
     """The factors ``(psi_n^2, psi_n)`` on each girder mode's stiffness and damping that
     make Newmark's discrete oscillation of the mode have the mode's own frequency, or
@@ -229,7 +233,8 @@ def period_match_factors(model, p) -> tuple:
     bilinear map s -> (2/dt)(z - 1)/(z + 1), jW -> j (2/dt) tan(W dt / 2)) the stiffness
     ``psi_n^2 k_n`` with the damping ``psi_n c_n`` makes the discrete acceleration response
     ``a / F`` exact at the mode's resonance, in magnitude and phase (docs/model.md s.4).
-    Modes with ``w_n dt >= 2.5`` (near the step's Nyquist frequency, unresolved anyway)
+    Modes with ``w_n dt >= 1`` (fewer than 6.3 steps per period: unresolved whatever is
+    done, and the pre-warped static deflection ``1 / psi_n^2`` would be more than 9 % off)
     and steps with ``w_n dt < 1e-6`` keep ``(1, 1)``. ``p``: the run-time input vector.
     """
     ri = RunInputs.of(p)
@@ -237,7 +242,7 @@ def period_match_factors(model, p) -> tuple:
     x = ca.DM(model.omega_modes) * ri.dt_s
     sn = ca.sin(x / 2) ** 2
     psi2 = 4 * sn / (x ** 2 * (1 - 4 * beta * sn))
-    ok = ca.logic_and(ca.logic_and(x > 1e-6, x < 2.5), ri.period_match != 0)
+    ok = ca.logic_and(ca.logic_and(x > 1e-6, x < PERIOD_MATCH_MAX_WDT), ri.period_match != 0)
     psi2 = ca.if_else(ok, psi2, 1.0)
     return psi2, ca.sqrt(psi2)
 
