@@ -202,25 +202,34 @@ def main():
         s = simulate(model, args.speed, aero=True, dt=args.dt / div).raise_if_failed().summary
         e = errors(s.a_v_max, s.a_mid_max_departure)
         rows.append((f"Newmark dt/{div}", s.wall_time_s, e))
-    for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7):
+    def walk(name, tols, run):
+        """The loosest tolerance at least as accurate as Newmark on both figures; when none
+        is (the alternative samples its peaks on the same dt grid, which limits it), the
+        fastest one, marked as less accurate: Newmark is then faster *and* more accurate."""
+        tried = []
+        for rtol in tols:
+            wall, e, note = run(rtol)
+            print(f"  {name} rtol {rtol:g}: {wall:.2f} s{note}, errors {e[0]:.3%}, {e[1]:.3%}")
+            tried.append((rtol, wall, e))
+            if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
+                return rows.append((f"{name} rtol {rtol:g}", wall, e))
+        rtol, wall, e = min(tried, key=lambda x: x[1])
+        rows.append((f"{name} rtol {rtol:g} (less accurate)", wall, e))
+
+    def idas(rtol):
         s = simulate(model, args.speed, aero=True, dt=args.dt, integrator="idas",
                      reference_tol=rtol).summary
-        e = errors(s.a_v_max, s.a_mid_max_departure)
-        print(f"  IDAS rtol {rtol:g}: {s.wall_time_s:.2f} s, errors {e[0]:.3%}, {e[1]:.3%}")
-        if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
-            rows.append((f"IDAS rtol {rtol:g}", s.wall_time_s, e))
-            break
+        return s.wall_time_s, errors(s.a_v_max, s.a_mid_max_departure), ""
+
+    def radau(rtol):
+        r = run_radau(model, args.speed, args.dt, rtol)
+        return r["wall"], errors(r["a_v_max"], r["a_mid"]), f" ({r['nfev']} f, {r['njev']} J)"
+
+    walk("IDAS", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), idas)
     if not args.quick:
-        for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
-            r = run_radau(model, args.speed, args.dt, rtol)
-            e = errors(r["a_v_max"], r["a_mid"])
-            print(f"  Radau rtol {rtol:g}: {r['wall']:.2f} s ({r['nfev']} f, {r['njev']} J), "
-                  f"errors {e[0]:.3%}, {e[1]:.3%}")
-            if e[0] <= e_nm[0] and e[1] <= e_nm[1]:
-                rows.append((f"solve_ivp Radau rtol {rtol:g}", r["wall"], e))
-                break
-    print("\nat equal or better accuracy than Newmark at dt = {:g} ms (this morning: Radau 53x, "
-          "IDAS 10x, targets 100x and 20x):".format(args.dt * 1e3))
+        walk("solve_ivp Radau", (1e-3, 1e-4, 1e-5, 1e-6), radau)
+    print("\nat equal or better accuracy than Newmark at dt = {:g} ms, or the fastest marked less "
+          "accurate (this morning: Radau 53x, IDAS 10x, targets 100x and 20x):".format(args.dt * 1e3))
     print(f"{'integrator':32s} {'wall s':>8s} {'x Newmark':>10s} {'err a_v':>8s} {'err a_mid':>9s}")
     for name, wall, e in rows:
         print(f"{name:32s} {wall:8.3f} {wall / warm.wall_time_s:10.1f} {e[0]:8.3%} {e[1]:9.3%}")
