@@ -156,3 +156,12 @@ def test_unresolved_modes_are_left_alone(model):
     x = w[0] * dt / 2
     assert kf[0] == pytest.approx((np.tan(x) / x) ** 2, rel=1e-12) and kf[0] > 1.01
     assert kf[1] == 1.0 and kf[2] == 1.0
+
+
+def test_only_for_gamma_one_half():
+    """The frequency relation is gamma = 1/2's: with numerical damping (gamma > 1/2) the
+    modes keep their stiffness and damping."""
+    damped = Model(paper().replace(**{"simulation.newmark_gamma": 0.6,
+                                      "simulation.newmark_beta": 0.3025}))
+    kf, cf = (np.asarray(v).ravel() for v in period_match_factors(damped, _p(True)))
+    assert np.all(kf == 1.0) and np.all(cf == 1.0)

@@ -235,10 +235,15 @@ def period_match_factors(model, p) -> tuple:
     ``a / F`` exact at the mode's resonance, in magnitude and phase (docs/model.md s.4).
     Modes with ``w_n dt >= 1`` (fewer than 6.3 steps per period: unresolved whatever is
     done, and the pre-warped static deflection ``1 / psi_n^2`` would be more than 9 % off)
-    and steps with ``w_n dt < 1e-6`` keep ``(1, 1)``. ``p``: the run-time input vector.
+    and steps with ``w_n dt < 1e-6`` keep ``(1, 1)``, and so does every mode when
+    ``simulation.newmark_gamma`` is not 1/2 (the relation above is gamma = 1/2's).
+    ``p``: the run-time input vector.
     """
     ri = RunInputs.of(p)
     beta = model.params.simulation.newmark_beta
+    if model.params.simulation.newmark_gamma != 0.5:
+        one = ca.DM.ones(len(model.omega_modes))
+        return one, one
     x = ca.DM(model.omega_modes) * ri.dt_s
     sn = ca.sin(x / 2) ** 2
     psi2 = 4 * sn / (x ** 2 * (1 - 4 * beta * sn))

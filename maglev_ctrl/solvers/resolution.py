@@ -88,7 +88,8 @@ def step_advice(model, speed_kmh: float, *, integrator: str = "newmark",
     P = model.params
     v = abs(float(speed_kmh)) / 3.6
     idas = integrator == "idas"
-    matched = not idas and bool(P.simulation.girder_period_match)
+    matched = (not idas and bool(P.simulation.girder_period_match)
+               and P.simulation.newmark_gamma == 0.5)       # plant.period_match_factors
     scale = accuracy / ACCURACY
     coef = 1.0 if idas else period_error_coefficient(P.simulation.newmark_beta)
     eps_g, eps_b = GIRDER_PERIOD_ERROR * scale, BODY_PERIOD_ERROR * scale
