@@ -14,7 +14,7 @@ import signal
 import sys
 from dataclasses import dataclass, field
 
-__all__ = ["Job", "run_jobs", "start_jobs", "Running"]
+__all__ = ["Job", "run_jobs", "start_jobs", "Running", "fork_is_safe"]
 
 
 @dataclass
@@ -39,7 +39,7 @@ def start_jobs(jobs: list[Job], *, parallel: bool = True) -> Running:
     :meth:`Running.finish`, and may do other work before. Without a child, ``finish``
     computes them all."""
     run = Running(jobs)
-    if parallel and sum(len(j.tasks) for j in jobs) > 1 and _can_fork():
+    if parallel and sum(len(j.tasks) for j in jobs) > 1 and fork_is_safe():
         import multiprocessing as mp
 
         ctx = mp.get_context("fork")
@@ -105,7 +105,7 @@ class Running:
             self.child = None
 
 
-def _can_fork() -> bool:
+def fork_is_safe() -> bool:
     """Fork is there and safe: this is the main thread and the only other threads are
     tqdm's monitors (which a child never uses)."""
     import multiprocessing as mp

@@ -47,12 +47,12 @@ from ..physics.model import require_one_gain_set
 from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_checks import step_size_check
-from .paper_sensitivity import flipped_table, sensitivity
+from .paper_sensitivity import sensitivity
 from .paper_verdicts import (BANDS, CLAIMS, _sel, band_ratios, claim_verdicts,
                              status_names)
 
 __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "band_ratios",
-           "status_names", "step_size_check", "flipped_table", "DEFAULT_SEEDS",
+           "status_names", "step_size_check", "DEFAULT_SEEDS",
            "SENSITIVITY_SEEDS", "study_seeds"]
 
 #: irregularity seeds of the main sweep by default

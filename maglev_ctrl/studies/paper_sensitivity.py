@@ -32,7 +32,7 @@ from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_verdicts import _aero_ratio
 
-__all__ = ["VARIANTS", "variant_table", "flipped_table", "sensitivity"]
+__all__ = ["VARIANTS", "variant_table", "sensitivity"]
 
 #: the table variants: key -> (folder under ``sensitivity/``, label in the report)
 VARIANTS = {
@@ -69,12 +69,6 @@ def variant_table(table_path: str, out_csv: Path, kind: str) -> Path:
     lines += [f"{float(x)!r},{float(y)!r},{float(z)!r}" for x, y, z in zip(a, cy, cm)]
     write_text(out_csv, "\n".join(lines) + "\n")
     return out_csv
-
-
-def flipped_table(table_path: str, out_csv: Path) -> Path:
-    """The table mirrored in alpha (C(alpha) -> C(-alpha)): equal values at 0, opposite
-    slopes dC/dalpha (:func:`variant_table` with ``"mirrored"``)."""
-    return variant_table(table_path, out_csv, "mirrored")
 
 
 def _variant_params(params: prm.Parameters, out: Path, key: str) -> prm.Parameters:

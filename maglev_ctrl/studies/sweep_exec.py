@@ -153,13 +153,12 @@ def run_task(task: Task) -> dict:
 # ---- executors --------------------------------------------------------------------------------
 
 def start_method() -> str:
-    """The local pool's start method: ``fork`` when the platform has it and this process
-    runs a single thread (workers inherit the parent's compiled model), else ``spawn``."""
-    import multiprocessing as mp
+    """The local pool's start method: ``fork`` when forking is safe here
+    (:func:`~maglev_ctrl.design.jobs.fork_is_safe`; workers inherit the parent's compiled
+    model and rail tables), else ``spawn``."""
+    from ..design.jobs import fork_is_safe
 
-    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
-        return "fork"
-    return "spawn"
+    return "fork" if fork_is_safe() else "spawn"
 
 
 def _deliver(finished, on_result, on_error) -> None:
