@@ -27,6 +27,14 @@ import numpy as np
 
 from ..physics.inputs import RunInputs
 from ..physics.model import N_INPUTS, Model
+from .sparse_lu import elimination_growth, lu_solve, minimum_degree_order
+
+#: the Newton matrix's rows may grow at most this much in the elimination without pivoting
+#: for the step to use it (:meth:`NewmarkIntegrator.for_model`; measured 1.000 with the
+#: ideal amplifier, 73 at 1 ms with a 440 V limit)
+LU_GROWTH_MAX = 10.0
+#: the steps (s) at which :meth:`NewmarkIntegrator.elimination_growth` samples the matrix
+LU_SAMPLE_DT = (1e-4, 1e-3, 4e-3)
 
 __all__ = ["NewmarkIntegrator", "newmark_for", "structural_key", "model_rhs"]
 
@@ -60,14 +68,53 @@ class NewmarkIntegrator:
 
     @classmethod
     def for_model(cls, model: Model) -> "NewmarkIntegrator":
-        """The vehicle + window-girder step of a model (forcing: vec Phi, vec dPhi, r, rdot)."""
+        """The vehicle + window-girder step of a model (forcing: vec Phi, vec dPhi, r, rdot).
+
+        Its Newton iterations solve with the unrolled elimination without pivoting
+        (:func:`~maglev_ctrl.solvers.sparse_lu.lu_solve`, linear_solver "lu") when that
+        grows no row of the Newton matrix by more than :data:`LU_GROWTH_MAX` at the trimmed
+        equilibrium, at every step of :data:`LU_SAMPLE_DT` (:meth:`elimination_growth`);
+        otherwise with CasADi's pivoting sparse QR ("qr")."""
         sim = model.params.simulation
-        return cls(model_rhs(model), model.mass_diagonal(), model.residual_scales,
-                   sim.newmark_beta, sim.newmark_gamma, sim.max_newton_iter)
+        nw = cls(model_rhs(model), model.mass_diagonal(), model.residual_scales,
+                 sim.newmark_beta, sim.newmark_gamma, sim.max_newton_iter)
+        if nw.elimination_growth(model) <= LU_GROWTH_MAX:
+            nw.linear_solver = "lu"
+        return nw
+
+    def rest_state(self, eq) -> np.ndarray:
+        """``X = [q, v, a, y, y']`` at rest in the trimmed equilibrium ``eq``
+        (:meth:`~maglev_ctrl.physics.model.Model.equilibrium`)."""
+        X = np.zeros(self.nX)
+        X[:4] = eq.qv
+        X[3 * self.n2:3 * self.n2 + self.n1] = eq.y
+        return X
+
+    def elimination_growth(self, model: Model) -> float:
+        """The largest :func:`~maglev_ctrl.solvers.sparse_lu.elimination_growth` of the
+        Newton matrix (:meth:`newton_matrix`) at the trimmed equilibrium of ``model`` (its
+        default speed and gains), every magnet at the antinode of every window mode
+        (``Phi = 1``: the girder rows coupled), at each step of :data:`LU_SAMPLE_DT`."""
+        S = self.newton_matrix()
+        pattern = np.asarray(ca.DM(S.sparsity_out(0), 1)) != 0
+        if not np.all(np.diag(pattern)):                  # lu_solve needs a full diagonal
+            return float("inf")
+        order = minimum_degree_order(pattern)
+        p0 = model.run_inputs(model.params.simulation.speed_kmh)
+        X = self.rest_state(model.equilibrium(p0))
+        f = np.zeros(self.nf)
+        f[:model.layout.n_magnets * model.layout.n_girder] = 1.0
+        worst = 1.0
+        for dt in LU_SAMPLE_DT:
+            pv = p0.replace(dt_s=dt).vector()
+            Sn = np.asarray(S(np.zeros(self.n2 + self.n1), X, f, pv, self._constants(pv)))
+            worst = max(worst, elimination_growth(Sn, order))
+        return worst
 
     def _collocation(self):
         """The step's residual at t1 in the unknowns ``w = [a1, y'1]`` (SX), its scaled
-        RMS norm, and the update of the state once ``w`` is known."""
+        RMS norm and the plant's outputs there, and the update of the state once ``w`` is
+        known."""
         beta, gam = self.beta, self.gamma
         n2, n1 = self.n2, self.n1
         X = ca.SX.sym("X", self.nX)
@@ -86,31 +133,48 @@ class NewmarkIntegrator:
         res = ca.vertcat((ca.DM(self.mass) * a1 - F) * mech_scale,
                          (yd1 - g) * first_scale * (gam * dt))
         rnorm = ca.norm_2(res) / math.sqrt(n2 + n1)
-        rfun = ca.Function("collocation_residual", [w, X, f, p], [res, rnorm])
-        post = ca.Function("advance", [w, X, f, p], [ca.vertcat(q1, v1, a1, y1, yd1), out])
+        # the outputs come with the residual (one evaluation of the plant at the iterate);
+        # the state update is linear in w and needs no plant evaluation
+        rfun = ca.Function("collocation_residual", [w, X, f, p], [res, rnorm, out])
+        post = ca.Function("advance", [w, X, p], [ca.vertcat(q1, v1, a1, y1, yd1)])
         return (w, X, f, p), res, rfun, post
 
     def _newton_iteration(self, syms, res, rfun) -> ca.Function:
-        """One Newton iteration ``w <- w - J(w)^-1 r(w)`` and the residual at the new ``w``,
-        skipped (``Function.conditional``) once converged."""
+        """One Newton iteration ``w <- w - J(w)^-1 r(w)`` and the residual (and outputs) at
+        the new ``w``, skipped (``Function.conditional``) once converged."""
         w, X, f, p = syms
         nres = self.n2 + self.n1
-        jfun = ca.Function("collocation_jacobian", [w, X, f, p], [ca.jacobian(res, w)])
         wM, rM, nM = ca.MX.sym("w", nres), ca.MX.sym("r_in", nres), ca.MX.sym("n_in")
         XM, fM, pM = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf), ca.MX.sym("p", N_INPUTS)
-        cM = ca.MX.sym("c", self._constants.size1_out(0))
-        linear = self._linear
+        nc = self._constants.size1_out(0)
+        cM, oM = ca.MX.sym("c", nc), ca.MX.sym("out_in", self.nout)
+        r_s, c_s = ca.SX.sym("r_in", nres), ca.SX.sym("c", nc)
+        linear, solver = self._linear, self.linear_solver
         if linear:
-            w_new = wM - self._schur_solve(syms, res, linear, (wM, rM, XM, fM, pM, cM))
-        elif self.linear_solver == "symbolic":
-            r_in = ca.SX.sym("r_in", nres)
-            w_upd = ca.Function("w_upd", [w, X, f, p, r_in], [w - ca.solve(ca.jacobian(res, w), r_in)])
-            w_new = w_upd(wM, XM, fM, pM, rM)
-        else:
-            w_new = wM - ca.solve(jfun(wM, XM, fM, pM), rM, self.linear_solver)
-        r_new, n_new = rfun(w_new, XM, fM, pM)
-        update = ca.Function("newton_update", [wM, rM, nM, XM, fM, pM, cM], [w_new, r_new, n_new])
-        keep = ca.Function("newton_keep", [wM, rM, nM, XM, fM, pM, cM], [wM, rM, nM])
+            S, rhs, finish = self._schur_parts(syms, res, linear, r_s, c_s)
+        if solver in ("lu", "symbolic"):               # the whole iteration as one SX
+            if linear:
+                delta = finish(lu_solve(S, rhs) if solver == "lu" else ca.solve(S, rhs))
+            else:
+                J = ca.jacobian(res, w)
+                delta = lu_solve(J, r_s) if solver == "lu" else ca.solve(J, r_s)
+            w_next = w - delta
+            sx = ca.Function("newton_step_sx", [w, r_s, X, f, p, c_s], [w_next, *rfun(w_next, X, f, p)])
+            outs = sx(wM, rM, XM, fM, pM, cM)
+        else:                                          # CasADi's run-time sparse QR
+            if linear:
+                dN = ca.SX.sym("dN", S.size1())
+                red = ca.Function("newton_reduce", [w, r_s, X, f, p, c_s], [S, rhs])
+                back = ca.Function("newton_back", [dN, w, r_s, X, f, p, c_s], [finish(dN)])
+                SM, rhsM = red(wM, rM, XM, fM, pM, cM)
+                w_new = wM - back(ca.solve(SM, rhsM, solver), wM, rM, XM, fM, pM, cM)
+            else:
+                jfun = ca.Function("collocation_jacobian", [w, X, f, p], [ca.jacobian(res, w)])
+                w_new = wM - ca.solve(jfun(wM, XM, fM, pM), rM, solver)
+            outs = [w_new, *rfun(w_new, XM, fM, pM)]
+        ins = [wM, rM, nM, oM, XM, fM, pM, cM]
+        update = ca.Function("newton_update", ins, outs)
+        keep = ca.Function("newton_keep", ins, [wM, rM, nM, oM])
         return ca.Function.conditional("newton_iteration", [keep], update)
 
     def linear_rows(self, syms, res) -> list[int]:
@@ -127,41 +191,44 @@ class NewmarkIntegrator:
         return [i for i in range(self.n2, self.n2 + self.n1)
                 if not ca.depends_on(J[:, i], varying)]
 
-    def _schur_solve(self, syms, res, lin: list[int], mx) -> ca.MX:
+    def _schur_parts(self, syms, res, lin: list[int], r_s: ca.SX, c_s: ca.SX):
         """The Newton step ``J^-1 r`` by block elimination of the ``lin`` unknowns
-        (:meth:`linear_rows`): with ``J = [[A, B], [C, D]]`` (``D`` the ``lin`` block, a
-        function of ``p`` only), ``(A - B D^-1 C) dN = rN - B D^-1 rL`` by sparse QR and
-        ``dL = D^-1 (rL - C dN)``. The same step as the QR of the whole ``J`` up to
-        round-off (the iterates, and when Newton stops, do not change); the QR works on
-        the 18 x 18 reduced matrix instead of 50 x 50."""
-        w, X, f, p = syms
-        wM, rM, XM, fM, pM, cM = mx
+        (:meth:`linear_rows`), in ``syms``, the residual ``r_s`` and the run's constants
+        ``c_s`` (SX): with ``J = [[A, B], [C, D]]`` (``D`` the ``lin`` block, a function of
+        ``p`` only), ``S dN = rN - B D^-1 rL`` with ``S = A - B D^-1 C``, then
+        ``dL = D^-1 (rL - C dN)``. Returns ``(S, rN - B D^-1 rL, finish)``, ``finish(dN)``
+        the whole step. The same step as a factorisation of the whole ``J`` up to round-off
+        (the iterates, and when Newton stops, do not change) on 18 x 18 instead of 50 x 50."""
+        w = syms[0]
         nres = self.n2 + self.n1
         non = [i for i in range(nres) if i not in set(lin)]
         J = ca.jacobian(res, w)
         T, Dinv = self._schur_constants(syms, res, lin)
         nT = T.nnz()
         T_s, Di_s = ca.SX(T.sparsity()), ca.SX(Dinv.sparsity())
-        c_s = ca.SX.sym("c", nT + Dinv.nnz())
         if nT:                                        # (an uncoupled block: B = 0)
             T_s.nz[:] = c_s[:nT]
         Di_s.nz[:] = c_s[nT:]
         C = J[lin, non]
-        S = J[non, non] - ca.mtimes(T_s, C)
-        reduce = ca.Function("newton_reduce", [w, X, f, p, c_s], [S, C])
-        dN_s, rL_s, C_s = ca.SX.sym("dN", len(non)), ca.SX.sym("rL", len(lin)), ca.SX.sym("C", C.sparsity())
-        rN_s = ca.SX.sym("rN", len(non))
-        rhs = ca.Function("newton_reduced_rhs", [rN_s, rL_s, c_s], [rN_s - ca.mtimes(T_s, rL_s)])
-        back = ca.Function("newton_back", [dN_s, rL_s, C_s, c_s],
-                           [ca.mtimes(Di_s, rL_s - ca.mtimes(C_s, dN_s))])
-        SM, CM = reduce(wM, XM, fM, pM, cM)
-        rN, rL = rM[non], rM[lin]
-        dN = ca.solve(SM, rhs(rN, rL, cM), "qr")
-        dL = back(dN, rL, CM, cM)
-        delta = ca.MX.zeros(nres)
-        delta[non] = dN
-        delta[lin] = dL
-        return delta
+        rN, rL = r_s[non], r_s[lin]
+
+        def finish(dN):
+            delta = ca.SX.zeros(nres)
+            delta[non] = dN
+            delta[lin] = ca.mtimes(Di_s, rL - ca.mtimes(C, dN))
+            return delta
+
+        return J[non, non] - ca.mtimes(T_s, C), rN - ca.mtimes(T_s, rL), finish
+
+    def newton_matrix(self) -> ca.Function:
+        """``newton_matrix(w, X, f, p, c) -> S``: the matrix each Newton iteration solves
+        (the reduced ``S`` of :meth:`_schur_parts`, or the whole Jacobian when nothing is
+        eliminated), for checking the linear solver."""
+        syms, res, lin = self._structure[0], self._structure[1], self._linear
+        c_s = ca.SX.sym("c", self._constants.size1_out(0))
+        S = (self._schur_parts(syms, res, lin, ca.SX.zeros(self.n2 + self.n1), c_s)[0]
+             if lin else ca.jacobian(res, syms[0]))
+        return ca.Function("newton_matrix", [*syms, c_s], [S])
 
     def _schur_constants(self, syms, res, lin):
         """``B D^-1`` and ``D^-1`` of :meth:`_schur_solve` as SX of ``p`` alone (they depend
@@ -179,7 +246,7 @@ class NewmarkIntegrator:
     def _structure(self):
         """The collocation and the eliminated unknowns (:meth:`linear_rows`)."""
         syms, res, rfun, post = self._collocation()
-        lin = self.linear_rows(syms, res) if self.linear_solver == "qr" else []
+        lin = self.linear_rows(syms, res) if self.linear_solver != "symbolic" else []
         if lin:
             T, Dinv = self._schur_constants(syms, res, lin)
             consts = ca.vertcat(T.nz[:] if T.nnz() else ca.SX(0, 1), Dinv.nz[:])
@@ -232,14 +299,14 @@ class NewmarkIntegrator:
         pe = ca.MX.sym("pc", N_INPUTS + self._constants.size1_out(0))
         pm, cm = pe[:N_INPUTS], pe[N_INPUTS:]
         wm = ca.vertcat(Xm[2 * n2:3 * n2], Xm[3 * n2 + n1:])      # predictor: a1 = a0, y'1 = y'0
-        rm, norm = rfun(wm, Xm, fm, pm)
+        rm, norm, outm = rfun(wm, Xm, fm, pm)
         count = 0
         tol = RunInputs.of(pm).tol
         for _ in range(self.max_iter):
             flag = norm > tol
-            wm, rm, norm = newton(flag, wm, rm, norm, Xm, fm, pm, cm)
+            wm, rm, norm, outm = newton(flag, wm, rm, norm, outm, Xm, fm, pm, cm)
             count = count + flag
-        X1, outm = post(wm, Xm, fm, pm)
+        X1 = post(wm, Xm, pm)
         return ca.Function("newmark_step", [Xm, fm, pe], [X1, ca.vertcat(count, norm), outm],
                            ["X", "f", "pc"], ["X1", "diag", "out"])
 

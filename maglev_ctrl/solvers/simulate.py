@@ -221,10 +221,7 @@ def _run_newmark(model: Model, route: Route, p, eq, *, progress=None) -> dict:
     _ = nw.step_fast                    # compiled and tabulated before the stepping starts (a
     with np.errstate(all="ignore"):     # Ctrl-C during the build: an ordinary KeyboardInterrupt;
         _ = model.rail_irregularity_fast    # an overflowing profile is named by the checks)
-    n2, n1 = nw.n2, nw.n1
-    X = np.zeros(nw.nX)             # X0 = [q, v, a, y, y'] at rest in the trimmed equilibrium
-    X[:4] = eq.qv
-    X[3 * n2:3 * n2 + n1] = eq.y
+    X = nw.rest_state(eq)           # X0 = [q, v, a, y, y'] at rest in the trimmed equilibrium
     segments, released, failure = _step_newmark(model, nw, route, p, X,
                                                 progress or (lambda steps: None))
     return _newmark_histories(model, nw, route, eq, segments, released, failure)
@@ -345,8 +342,7 @@ def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
     T = sum(seg[2].shape[1] for seg in segments) + 1
     time = np.arange(T) * route.dt
     Xall = np.zeros((nw.nX, T))
-    Xall[:4, 0] = eq.qv
-    Xall[3 * n2:3 * n2 + n1, 0] = eq.y
+    Xall[:, 0] = nw.rest_state(eq)
     diag_all = np.zeros((2, T))
     out_all = np.zeros((4 * K, T))
     out_all[:, 0] = np.concatenate([eq.G, eq.h, eq.V, eq.i])
