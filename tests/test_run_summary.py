@@ -248,6 +248,23 @@ def test_a_run_that_stopped_early_has_no_comfort_figures():
     assert json.loads(json.dumps(s.to_json()))["a_mid_max_departure"] is None
 
 
+@pytest.mark.parametrize("case", ["completed", "contact"])
+def test_summary_without_the_record_is_the_same_to_the_last_digit(case):
+    """``record=False`` (a sweep's runs) evaluates only the last span after the vehicle has
+    left the others and builds no dataset: its summary is the full run's, every field
+    equal (twelve spans, 500 km/h, irregularity and aero on; and a run stopped by contact)."""
+    P = paper3().replace(**{"guideway.n_spans": 12})
+    gains = {"kp": -P.controller.kp} if case == "contact" else None
+    model = Model(P)
+    full = sim.simulate(model, 500.0, gains=gains)
+    light = sim.simulate(model, 500.0, gains=gains, record=False)
+    assert light.dataset is None and full.dataset.sizes["span"] == 12
+    a, b = full.summary.to_json(), light.summary.to_json()
+    a.pop("wall_time_s"), b.pop("wall_time_s")
+    assert a == b
+    assert (full.error is None) == (case == "completed") == (light.error is None)
+
+
 # ---- summary.json and the sweep -----------------------------------------------------------------
 
 def test_summary_json_carries_the_new_fields(tmp_path, rough_run):

@@ -555,7 +555,8 @@ def nonlinear_comparison(params: prm.Parameters, designs: dict, *,
             if progress:
                 progress(f"nonlinear run, {name} at {v:g} km/h")
             run = simulate(model, float(v), gains=gains_of(
-                scheduled_gains(g, float(v)) if isinstance(g, prm.Controller) else g))
+                scheduled_gains(g, float(v)) if isinstance(g, prm.Controller) else g),
+                record=False)
             s = run.summary
             rows.append({"speed_kmh": float(v), "design": name, "gap_min": s.gap_min,
                              "gap_max": s.gap_max, "a_v_max": s.a_v_max,

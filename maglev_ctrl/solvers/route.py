@@ -80,7 +80,7 @@ class Route:
 
 
 #: points per call of the compiled, mapped mode shapes (:func:`mode_shapes_at`)
-SHAPE_BLOCK = 256
+SHAPE_BLOCK = 4096
 
 
 def mode_shapes_at(model: Model, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

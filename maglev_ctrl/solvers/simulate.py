@@ -129,7 +129,7 @@ class RunResult:
     ``error`` (ContactError, ConvergenceError, NumericalError, RunInterrupted); the dataset
     then holds what was computed, up to the last good step."""
 
-    dataset: xr.Dataset
+    dataset: xr.Dataset | None          #: None for a run with ``record=False``
     summary: RunSummary
     error: MaglevError | RunInterrupted | None = None
 
@@ -142,7 +142,8 @@ class RunResult:
 
 def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None = None,
              dt: float | None = None, integrator: str = "newmark", gains: dict | None = None,
-             reference_tol: float = 1e-9, progress: bool | None = False) -> RunResult:
+             reference_tol: float = 1e-9, progress: bool | None = False,
+             record: bool = True) -> RunResult:
     """One closed-loop run over the guideway at constant speed, from the trimmed equilibrium.
 
     Parameters
@@ -156,6 +157,9 @@ def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None 
     reference_tol : relative tolerance of the IDAS reference (absolute: 1e-3 of it)
     progress : a tqdm bar of the steps on stderr: False none, True always, None (the CLI)
         on a terminal once the run has stepped :data:`PROGRESS_DELAY_S` (a few seconds)
+    record : False: only the summary (a sweep's run): ``dataset`` is None and the spans
+        before the last are not evaluated once the vehicle has left them; the summary is
+        the same to the last digit
 
     Returns the :class:`RunResult`; a run that stopped early (contact, non-convergence, a
     non-finite value) carries its error. A SIGINT (or the CLI's SIGTERM) while it steps
@@ -177,13 +181,14 @@ def simulate(model: Model, speed_kmh: float | None = None, *, aero: bool | None 
     eq = model.equilibrium(p)
     with _progress_bar(progress, route.n_steps, integrator) as advance:
         if integrator == "newmark":
-            traj = _run_newmark(model, route, p, eq, progress=advance)
+            traj = _run_newmark(model, route, p, eq, progress=advance, record=record)
         else:
             traj = run_idas(model, route, p, eq, reference_tol, progress=advance)
-    ds, summary, error = _assemble(model, route, p, traj, integrator)
+    ds, summary, error = _assemble(model, route, p, traj, integrator, record)
     summary.warnings = [warning] if warning else []
     summary.wall_time_s = _time.perf_counter() - t_wall
-    ds.attrs["wall_time_s"] = summary.wall_time_s
+    if ds is not None:
+        ds.attrs["wall_time_s"] = summary.wall_time_s
     result = RunResult(ds, summary, error)
     if isinstance(error, RunInterrupted):
         error.result = result
@@ -214,7 +219,7 @@ def _progress_bar(progress: bool | None, total: int, integrator: str):
         bar.close()
 
 
-def _run_newmark(model: Model, route: Route, p, eq, *, progress=None) -> dict:
+def _run_newmark(model: Model, route: Route, p, eq, *, progress=None, record=True) -> dict:
     """The Newmark run's trajectory dict (what :func:`_assemble` takes), from the trimmed
     equilibrium ``eq``; ``progress(steps)`` after each chunk."""
     nw = newmark_for(model)
@@ -224,7 +229,7 @@ def _run_newmark(model: Model, route: Route, p, eq, *, progress=None) -> dict:
     X = nw.rest_state(eq)           # X0 = [q, v, a, y, y'] at rest in the trimmed equilibrium
     segments, released, failure = _step_newmark(model, nw, route, p, X,
                                                 progress or (lambda steps: None))
-    return _newmark_histories(model, nw, route, eq, segments, released, failure)
+    return _newmark_histories(model, nw, route, eq, segments, released, failure, record)
 
 
 def _step_newmark(model: Model, nw, route: Route, p, X: np.ndarray, progress):
@@ -333,12 +338,14 @@ def _newmark_channels(model: Model, nw) -> tuple[list, list, list]:
 
 
 def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
-                       failure) -> dict:
+                       failure, record: bool = True) -> dict:
     """The run's global histories (index 0: t = 0) from the stepped chunks, every span's
-    modal q, v, a (the window's from the chunks, released spans in closed form)."""
+    modal q, v, a (the window's from the chunks, released spans in closed form); with
+    ``record`` False only the last span's (``girder`` of shape (3, 1, modes, T))."""
     lay = model.layout
     n2, n1, K, nm = nw.n2, nw.n1, lay.n_magnets, lay.n_modes
     N = model.params.guideway.n_spans
+    first = 0 if record else N - 1           # the spans kept: first .. N - 1
     T = sum(seg[2].shape[1] for seg in segments) + 1
     time = np.arange(T) * route.dt
     Xall = np.zeros((nw.nX, T))
@@ -346,20 +353,20 @@ def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
     diag_all = np.zeros((2, T))
     out_all = np.zeros((4 * K, T))
     out_all[:, 0] = np.concatenate([eq.G, eq.h, eq.V, eq.i])
-    qg_all = np.zeros((3, N, nm, T))           # q, v, a of every span's modes
+    qg_all = np.zeros((3, N - first, nm, T))   # q, v, a of the kept spans' modes
     for (n0, s, Xs, diag, out) in segments:
         sl = slice(n0 + 1, n0 + 1 + Xs.shape[1])
         Xall[:, sl], diag_all[:, sl], out_all[:, sl] = Xs, diag, out
         for iw in range(lay.n_window):
             j = s + iw
-            if 0 <= j < N:
+            if first <= j < N:
                 for c, base in enumerate((0, n2, 2 * n2)):
-                    qg_all[c, j, :, sl] = Xs[base + 4 + iw * nm:base + 4 + (iw + 1) * nm]
+                    qg_all[c, j - first, :, sl] = Xs[base + 4 + iw * nm:base + 4 + (iw + 1) * nm]
     handover = model.cached(("period_match_handover", route.dt),
                             lambda: period_match_handover(model, route.dt))
     if model.params.guideway.model == "modal":
         for (j, t_rel, qg, vg) in released:
-            if not 0 <= j < N:
+            if not first <= j < N:
                 continue
             if handover is not None:             # pre-warped state -> physical (plant.py)
                 qg, vg = qg * handover[0], vg * handover[1]
@@ -367,22 +374,22 @@ def _newmark_histories(model: Model, nw, route: Route, eq, segments, released,
             tau = (time[k_rel:] - t_rel)[:, None]
             qf, vf, af = free_vibration(qg, vg, tau, model.modal_mass, model.modal_damping,
                                         model.modal_stiffness)
-            qg_all[0, j, :, k_rel:], qg_all[1, j, :, k_rel:], qg_all[2, j, :, k_rel:] = \
-                qf.T, vf.T, af.T
+            qg_all[:, j - first, :, k_rel:] = qf.T, vf.T, af.T
     return dict(time=time, qv=Xall[:4], vv=Xall[n2:n2 + 4], av=Xall[2 * n2:2 * n2 + 4],
                 y=Xall[3 * n2:3 * n2 + n1], girder=qg_all, out=out_all, diag=diag_all,
                 error=failure, handover=handover, released_spans={r[0] for r in released})
 
 
-def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
-    """The run's Dataset and :class:`RunSummary` from an integrator's trajectory dict."""
-    ds = _dataset(model, p, traj, integrator)
+def _assemble(model: Model, route: Route, p, traj: dict, integrator: str, record: bool = True):
+    """The run's Dataset (None without ``record``) and :class:`RunSummary` from an
+    integrator's trajectory dict."""
+    ser = _series(model, traj)
+    ds = _dataset(model, p, traj, ser, integrator) if record else None
     error = traj["error"]
-    h = ds.variables["gap"].values
-    a_body = ds.variables["body_accel_at_magnet"].values
+    h, a_body = ser["gap"], ser["body_accel_at_magnet"]
     summary = RunSummary(
         speed_kmh=float(p.speed_kmh), aero=p.aero, integrator=integrator, dt=float(p.dt_s),
-        steps=int(ds.sizes["time"] - 1),
+        steps=int(len(traj["time"]) - 1),
         a_v_max=float(np.max(np.abs(a_body))) if a_body.size else float("nan"),
         a_mid_max_departure=float("nan"),
         gap_min=float(np.min(h)), gap_max=float(np.max(h)),
@@ -392,10 +399,9 @@ def _assemble(model: Model, route: Route, p, traj: dict, integrator: str):
         message="" if error is None else str(error),
         completed=error is None, stopped=stopped_label(error),
     )
-    fields = {**_departure(model, traj, ds, float(p.dt_s), error is None),
-              **_comfort(ds, float(p.dt_s), error is None),
-              **_actuator(ds.variables["voltage"].values, ds.variables["current"].values,
-                          model.params.magnet.voltage_limit_V)}
+    fields = {**_departure(model, traj, ser["a_mid_last"], float(p.dt_s), error is None),
+              **_comfort(ser, float(p.dt_s), error is None),
+              **_actuator(ser["voltage"], ser["current"], model.params.magnet.voltage_limit_V)}
     summary = dataclasses.replace(summary, **fields)
     if error is not None:
         summary.not_reached = _not_reached(model, route, summary, traj["time"][-1])
@@ -433,18 +439,34 @@ def _not_reached(model: Model, route: Route, s: RunSummary, t_end: float) -> dic
             for name in CROSSING_FIGURES}
 
 
-def _dataset(model: Model, p, traj: dict, integrator: str) -> xr.Dataset:
+def _series(model: Model, traj: dict) -> dict:
+    """What the summary reads (numpy, (time, magnet) like the dataset): ``gap``,
+    ``body_accel_at_magnet`` (eq 15), ``u_v_acc``, ``voltage``, ``current`` and
+    ``a_mid_last``, the last span's midspan acceleration (T,)."""
+    K = model.layout.n_magnets
+    out, av = traj["out"], traj["av"]
+    a_body = av[2][None, :] + model.offsets[:, None] * av[3][None, :]    # eq 15
+    return {"gap": out[K:2 * K].T, "body_accel_at_magnet": a_body.T, "u_v_acc": av[2],
+            "voltage": out[2 * K:3 * K].T, "current": out[3 * K:].T,
+            "a_mid_last": _midspan(traj["girder"][2][-1])}
+
+
+def _midspan(modal: np.ndarray) -> np.ndarray:
+    """``sum_n x_n sin(n pi / 2)`` of one span's modal history (modes, T): its midspan
+    value (eq 10), (T,)."""
+    return _midspan_shapes(modal.shape[0]) @ modal
+
+
+def _dataset(model: Model, p, traj: dict, ser: dict, integrator: str) -> xr.Dataset:
     """The named time series of a run (``timeseries.nc``), units in the attributes."""
     K, N = model.layout.n_magnets, model.params.guideway.n_spans
-    nm = model.layout.n_modes
     out = traj["out"]
-    G, h, V, i = out[:K], out[K:2 * K], out[2 * K:3 * K], out[3 * K:]
+    G, V, i = out[:K], out[2 * K:3 * K], out[3 * K:]
+    h, a_body = ser["gap"].T, ser["body_accel_at_magnet"].T
     av = traj["av"]
-    a_body = av[2][None, :] + model.offsets[:, None] * av[3][None, :]    # eq 15
-    mid = _midspan_shapes(nm)
     gq, ga = traj["girder"][0], traj["girder"][2]
-    w_mid = np.einsum("jnt,n->jt", gq, mid)
-    a_mid = np.einsum("jnt,n->jt", ga, mid)
+    w_mid = np.stack([_midspan(g) for g in gq])
+    a_mid = np.stack([_midspan(g) for g in ga])
     time = traj["time"]
     dims_m, dims_s = ("time", "magnet"), ("time", "span")
     data = {
@@ -484,7 +506,8 @@ def _midspan_shapes(n_modes: int) -> np.ndarray:
 
 # ---- what a run reports (docs/model.md, "What a run reports") -------------------------------
 
-def _departure(model: Model, traj: dict, ds: xr.Dataset, dt: float, completed: bool) -> dict:
+def _departure(model: Model, traj: dict, a_mid_last: np.ndarray, dt: float,
+               completed: bool) -> dict:
     """Max |midspan acceleration| of the last span, its time, and each mode's own maximum.
 
     Over the computed record and, for a completed run on modal spans, the span's free
@@ -493,7 +516,7 @@ def _departure(model: Model, traj: dict, ds: xr.Dataset, dt: float, completed: b
     Midspan acceleration ``sum_n a_n sin(n pi / 2)`` (eq 10), m/s^2, downward positive.
     """
     time = traj["time"]
-    a_mid = np.abs(ds.variables["midspan_acceleration"].values[:, -1])            # (T,)
+    a_mid = np.abs(a_mid_last)                                          # (T,)
     k = int(np.argmax(a_mid))
     best, t_best = float(a_mid[k]), float(time[k])
     ga = traj["girder"][2][-1]                                          # (modes, T)
@@ -550,15 +573,14 @@ def _free_tail(model: Model, q0, v0, dt: float, best: float, modes: np.ndarray):
     return tail, tau_best, modes
 
 
-def _comfort(ds: xr.Dataset, dt: float, completed: bool) -> dict:
+def _comfort(ser: dict, dt: float, completed: bool) -> dict:
     """ISO 2631-1 W_k weighted rms and Sperling Wz of the car-body vertical acceleration
     (:func:`~maglev_ctrl.physics.comfort.ride_comfort`) at the centre (``u_v_acc``) and above
     the front and rear magnets (``body_accel_at_magnet`` of magnet 1 and K, eq 15), over the
     whole record; None for a run that stopped early (a shorter record is not comparable:
     the weighted rms and Wz depend on its length) or a non-finite record."""
-    series = {"": ds.variables["u_v_acc"].values,
-              "_front": ds.variables["body_accel_at_magnet"].values[:, 0],
-              "_rear": ds.variables["body_accel_at_magnet"].values[:, -1]}
+    series = {"": ser["u_v_acc"], "_front": ser["body_accel_at_magnet"][:, 0],
+              "_rear": ser["body_accel_at_magnet"][:, -1]}
     out = {}
     for where, acc in series.items():
         ok = completed and acc.size > 0 and bool(np.all(np.isfinite(acc)))

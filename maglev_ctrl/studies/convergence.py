@@ -34,7 +34,7 @@ def _row(params: prm.Parameters, n: int, gains: dict, speeds, dt: float) -> dict
     row.update(approach_gm_lower=mg.gm_lower, approach_gm_upper=mg.gm_upper,
                approach_pm_deg=mg.pm_deg)
     for v in speeds:
-        s = simulate(m, float(v), aero=True, dt=dt).summary
+        s = simulate(m, float(v), aero=True, dt=dt, record=False).summary
         row[f"a_v_max_{v:g}"] = s.a_v_max if s.status == "ok" else None
         row[f"a_mid_max_{v:g}"] = s.a_mid_max_departure if s.status == "ok" else None
         row[f"status_{v:g}"] = s.status

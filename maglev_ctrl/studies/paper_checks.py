@@ -114,7 +114,7 @@ def _run(model, speed: float, aero: bool, dt: float):
     from ..solvers.simulate import simulate
 
     try:
-        run = simulate(model, speed, aero=aero, dt=dt)
+        run = simulate(model, speed, aero=aero, dt=dt, record=False)
     except MaglevError as exc:
         return None, exc
     if run.error is not None:

@@ -134,7 +134,8 @@ def run_task(task: Task) -> dict:
         try:
             model, record["model_build_s"] = _task_model(task)
             t0 = time.perf_counter()
-            run = simulate(model, task.speed_kmh, aero=task.aero == "on", gains=task.gains)
+            run = simulate(model, task.speed_kmh, aero=task.aero == "on", gains=task.gains,
+                           record=False)
         except MaglevError as exc:
             mark_failed(record, exc)
             record["wall_time_s"] = time.perf_counter() - t0
