@@ -144,6 +144,20 @@ def run_radau(model, speed_kmh, dt, rtol):
     return dict(wall=wall, a_v_max=av, a_mid=am, nfev=sol.nfev, njev=sol.njev, ok=sol.success)
 
 
+def _report_sweep_runs(model, per_step: float) -> None:
+    """All-in cost per step of the runs a study's sweep makes (``record=False``: summary
+    only) at the study's 0.5 ms, beside the full record, over the speed range."""
+    print("  a study's runs at dt 0.5 ms (best of 5 warm runs), all-in us/step and / step alone:")
+    for v in (150.0, 400.0, 700.0):
+        row = []
+        for record in (True, False):
+            wall = _best(lambda: simulate(model, v, aero=True, dt=5e-4, record=record), reps=5)
+            steps = simulate(model, v, aero=True, dt=5e-4, record=False).summary.steps
+            row.append(f"{'record' if record else 'summary only'} {wall / steps * 1e6:5.2f} "
+                       f"({wall / steps / per_step:.2f}x)")
+        print(f"    {v:5.0f} km/h: " + ", ".join(row))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", type=float, default=700.0, help="km/h")
@@ -167,10 +181,7 @@ def main():
     route = Route(model, pi.speed_m_s, pi.dt_s)
     tt = np.arange(1, 1025) * pi.dt_s + 1.0
     f = _forcing_vector(route, tt, 0, model.layout.n_window)
-    eq = model.equilibrium(pi)
-    X0 = np.zeros(nw.nX)
-    X0[:4] = eq.qv
-    X0[3 * nw.n2:3 * nw.n2 + nw.n1] = eq.y
+    X0 = nw.rest_state(model.equilibrium(pi))
     per_step = _best(lambda: nw.run_steps(X0, f, p)) / 1024
     forcing = _best(lambda: _forcing_vector(route, tt, 0, model.layout.n_window)) / 1024
     all_in = warm.wall_time_s / steps
@@ -183,6 +194,7 @@ def main():
     print(f"  all-in split: step {per_step * 1e6:.1f} + forcing {forcing * 1e6:.1f} + checks, "
           f"histories, summary {(all_in - per_step - forcing) * 1e6:.1f} us/step")
     _report_split(model, args.speed, args.dt, per_step, lambda: nw.run_steps(X0, f, p))
+    _report_sweep_runs(model, per_step)
 
     t1 = time.perf_counter()
     # the truth is sampled 4x finer than dt so that its maxima do not miss peaks
