@@ -81,10 +81,15 @@ def profile_function(ir: Irregularity, x_start: float) -> ca.Function:
     return ca.Function("rail_irregularity", [x], [r, ca.jacobian(r, x)], ["x"], ["r", "drdx"])
 
 
-def evaluate(fun: ca.Function, x) -> tuple[np.ndarray, np.ndarray]:
-    """Evaluate a profile Function at an array of positions (any shape), m."""
+def evaluate(fun: ca.Function, x, slope: bool = True):
+    """Evaluate a profile Function at an array of positions (any shape), m: ``(r, dr/dx)``;
+    with ``slope`` False ``(r, None)``, from ``fun``'s first output alone (half the work)."""
     x = np.asarray(x, dtype=float)
     flat = x.reshape(1, -1)
+    if not slope:
+        xs = ca.SX.sym("x")
+        r = ca.Function("rail_irregularity_r", [xs], [fun(xs)[0]])(flat)
+        return np.asarray(r).reshape(x.shape), None
     r, drdx = fun(flat)                 # a Function called on many columns maps over them
     return np.asarray(r).reshape(x.shape), np.asarray(drdx).reshape(x.shape)
 
@@ -94,22 +99,25 @@ _tables: "OrderedDict[tuple, HermiteProfile]" = OrderedDict()
 TABLES_KEPT = 64
 
 
-def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float) -> "HermiteProfile":
+def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float,
+              table: "HermiteProfile | None" = None) -> "HermiteProfile":
     """:class:`HermiteProfile` of ``fun`` on ``[x_lo, x_hi]``, computed once per process for
     the same profile and grid (keyed by a hash of the serialised Function, so any change of
     the profile is a new table). Models that differ in anything but the rail (aerodynamic
     tables, modes, gains, the re-checks of a study) share their seed's table, and worker
     processes forked after a table was made inherit it: a new seed costs 0.4 s of
-    tabulation for the preset, ten crossings at 700 km/h."""
+    tabulation for the preset, ten crossings at 700 km/h. ``table``: a ``HermiteProfile(fun,
+    x_lo, x_hi, spacing)`` made elsewhere (another process: the same numbers), kept as this
+    profile's table."""
     key = (hashlib.sha1(fun.serialize().encode()).hexdigest(), float(x_lo), float(x_hi),
            float(spacing))
-    table = _tables.get(key)
-    if table is None:
-        table = _tables[key] = HermiteProfile(fun, x_lo, x_hi, spacing)
-        while len(_tables) > TABLES_KEPT:
-            _tables.popitem(last=False)
-    else:
+    if key in _tables:
         _tables.move_to_end(key)
+        return _tables[key]
+    table = _tables[key] = (table if table is not None
+                            else HermiteProfile(fun, x_lo, x_hi, spacing))
+    while len(_tables) > TABLES_KEPT:
+        _tables.popitem(last=False)
     return table
 
 

@@ -198,12 +198,16 @@ class Model:
     @cached_property
     def rail_irregularity_fast(self) -> irr.HermiteProfile:
         """The same profile, tabulated once for fast numerical evaluation along a run."""
+        return irr.tabulated(*self.rail_table_args())
+
+    def rail_table_args(self) -> tuple:
+        """``(profile Function, x_lo m, x_hi m, spacing m)`` of :attr:`rail_irregularity_fast`:
+        the route with the magnets' extent either side, 50 points a shortest wavelength."""
         g, s = self.params.guideway, self.params.simulation
         extent = float(self.offsets.max() - self.offsets.min())
         lo = self.x_front_start - extent - 1.0
         hi = g.n_spans * g.span_length_m + s.departure_m + extent + 1.0
-        return irr.tabulated(self.rail_irregularity, lo, hi,
-                             self.params.irregularity.wavelength_min_m / 50.0)
+        return self.rail_irregularity, lo, hi, self.params.irregularity.wavelength_min_m / 50.0
 
     def mass_diagonal(self, n_spans: int | None = None) -> np.ndarray:
         """Diagonal of M for ``q`` (kg, kg m^2, then modal masses m L/2) for ``n_spans`` spans

@@ -30,6 +30,8 @@ aero ratio); every file is written atomically through :mod:`maglev_ctrl.files`.
 
 from __future__ import annotations
 
+import functools
+
 import math
 import sys
 import time
@@ -86,18 +88,24 @@ def _irregularity_data(model, params: prm.Parameters) -> dict:
     spectrum's band (Omega rad/m)."""
     from scipy.signal import welch
 
+    from ..design.jobs import Job, run_jobs
+
     ir = params.irregularity
     g = params.guideway
     x = np.linspace(model.x_front_start, g.n_spans * g.span_length_m, 8001)
-    r, _ = irr.evaluate(model.rail_irregularity, x)
     dx = 0.25
     xs = np.arange(0, 2500, dx)
-    dens = []
-    for seed in range(1, 21):
+
+    def welch_of(seed):
         f = irr.profile_function(prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0}), -1e9)
-        rr, _ = irr.evaluate(f, xs)
-        om, pxx = welch(rr, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
-        dens.append(pxx)
+        return welch(irr.evaluate(f, xs, slope=False)[0], fs=2 * np.pi / dx, nperseg=4096,
+                     detrend=False)
+
+    # 20 profiles of 10 000 points: shared with a forked child (the same numbers)
+    got = run_jobs([Job(tasks=[("r", lambda: irr.evaluate(model.rail_irregularity, x, slope=False)[0])])]
+                   + [Job(tasks=[(seed, functools.partial(welch_of, seed))]) for seed in range(1, 21)])
+    r, om = got["r"], got[1][0]
+    dens = [got[seed][1] for seed in range(1, 21)]
     band = (om >= 2 * np.pi / ir.wavelength_max_m) & (om <= 2 * np.pi / ir.wavelength_min_m)
     return dict(x=x, r=r, seed=ir.seed, rms=np.std(r[x > model.x_front_start + ir.taper_m]),
                 supports=[j * g.span_length_m for j in range(g.n_spans + 1)],
@@ -387,11 +395,17 @@ def tabulate_seeds(params: prm.Parameters, seeds) -> None:
     """Tabulate the rail profile of each seed in this process (``physics.irregularity.
     tabulated``) before the sweeps: the worker processes forked by every sweep of the study
     (main, sensitivity, re-checks, second design) inherit the tables instead of computing
-    each seed's again (0.4 s a seed and worker for the preset)."""
+    each seed's again (0.5 s a seed for the preset). The seeds are shared with a forked
+    child (:func:`~maglev_ctrl.design.jobs.run_jobs`): the same tables, in half the time."""
+    from ..design.jobs import Job, run_jobs
     from ..physics.model import Model
 
-    for seed in seeds:
-        Model(params.replace(**{"irregularity.seed": int(seed)})).rail_irregularity_fast
+    args = [Model(params.replace(**{"irregularity.seed": int(s)})).rail_table_args()
+            for s in seeds]
+    tables = run_jobs([Job(tasks=[(i, functools.partial(irr.HermiteProfile, *a))])
+                       for i, a in enumerate(args)])
+    for i, a in enumerate(args):
+        irr.tabulated(*a, table=tables[i])
 
 
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
