@@ -246,6 +246,12 @@ def _die_in_child(parent_pid):
     return "parent"
 
 
+def _touch_then_pid(path):
+    import os
+    path.touch()
+    return os.getpid()
+
+
 def _pid_after(seconds):
     import os
     import time
@@ -277,9 +283,12 @@ def test_run_jobs_parallel_is_serial():
 
 def _check_run_jobs():
     import os
+    import tempfile
+    import time
     from functools import partial
+    from pathlib import Path
 
-    from maglev_ctrl.design.jobs import Job, run_jobs
+    from maglev_ctrl.design.jobs import Job, run_jobs, start_jobs
 
     jobs = [Job(f"stage {i}" if i % 3 == 0 else "", [((i, j), partial(_square, 10 * i + j))
                                                      for j in range(2)]) for i in range(40)]
@@ -299,6 +308,18 @@ def _check_run_jobs():
     jobs = [Job("", [(i, partial(_unpicklable, os.getpid()))]) for i in range(6)]
     assert {i: f() for i, f in run_jobs(jobs, parallel=True).items()} == {
         i: "parent" for i in range(6)}
+    # background: one task taken by the child while this process works; cancel ends it
+    mark = Path(tempfile.mkdtemp()) / "started"
+    run = start_jobs([Job("", [("bg", partial(_touch_then_pid, mark))])], background=True)
+    deadline = time.monotonic() + 60          # the task starts before finish() is called
+    while not mark.exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert mark.exists() and run.finish()["bg"] != os.getpid()
+    assert run_jobs([Job("", [("one", partial(_pid_after, 0.0))])]) == {"one": os.getpid()}
+    run = start_jobs([Job("", [("slow", partial(_pid_after, 30.0))])], background=True)
+    child = run.child
+    run.cancel()
+    assert not child.is_alive() and run.child is None
     # a task's exception reaches the caller, as without the child
     try:
         run_jobs([Job("", [(0, partial(divmod, 1, 0))]), Job("", [(1, partial(_square, 2))])])

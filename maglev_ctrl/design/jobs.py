@@ -32,14 +32,16 @@ def run_jobs(jobs: list[Job], *, parallel: bool = True, progress=None) -> dict:
     return start_jobs(jobs, parallel=parallel).finish(progress)
 
 
-def start_jobs(jobs: list[Job], *, parallel: bool = True) -> Running:
+def start_jobs(jobs: list[Job], *, parallel: bool = True, background: bool = False) -> Running:
     """Start ``jobs``: with ``parallel`` (and a platform that forks, this process running no
     thread but tqdm's monitor) a forked child begins taking them at once, in order, from a
     shared counter (list the longest first); this process takes its share in
     :meth:`Running.finish`, and may do other work before. Without a child, ``finish``
-    computes them all."""
+    computes them all. ``background``: start the child for a single task too (it takes the
+    task while this process works on something else; ``finish`` then waits for it)."""
     run = Running(jobs)
-    if parallel and sum(len(j.tasks) for j in jobs) > 1 and fork_is_safe():
+    tasks = sum(len(j.tasks) for j in jobs)
+    if parallel and (tasks > 1 or background and tasks) and fork_is_safe():
         import multiprocessing as mp
 
         ctx = mp.get_context("fork")

@@ -438,17 +438,23 @@ def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: b
 
 
 def _second_design(second, tuned: prm.Parameters, out: Path, seed_list: list[int],
-                   run_kw: dict, timings: dict) -> tuple[dict, xr.Dataset]:
+                   run_kw: dict, timings: dict, early=None) -> tuple[dict, xr.Dataset]:
     """The second design (:mod:`~maglev_ctrl.studies.paper_designs`): its parameters (the
-    robust design runs here), the same runs as the Z-N design's into ``out/robust``, its
-    verdicts and files; its stage times go into ``timings`` (``robust_...``). Returns its
-    entry of ``designs`` and its sweep."""
+    robust design, from ``early`` (:func:`~maglev_ctrl.studies.paper_designs.start_design`)
+    where it ran beside the Z-N runs, else here), the same runs as the Z-N design's into
+    ``out/robust``, its verdicts and files; its stage times go into ``timings``
+    (``robust_...``; ``robust_design_wait_s``: how long the study waited for it). Returns
+    its entry of ``designs`` and its sweep."""
     from . import paper_designs as pdz
 
     t = time.perf_counter()
-    p2, info = pdz.design_params(second, tuned, out, run_kw["progress"])
+    if early is not None:
+        p2, info = early.finish()["design"]
+    else:
+        p2, info = pdz.design_params(second, tuned, out, run_kw["progress"])
     if second.kind == "robust":
-        timings["robust_design_s"] = time.perf_counter() - t
+        timings["robust_design_s"] = info["design_s"]
+        timings["robust_design_wait_s"] = time.perf_counter() - t
     runs = _design_runs(p2, out / pdz.FOLDER, seed_list, **run_kw)
     timings.update({f"robust_{k}": v for k, v in runs["timings"].items()})
     exc = [e for e in excitation_speeds(p2, 100.0, 700.0)
@@ -550,16 +556,21 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     tuning, tuned = _tune(params, out, quick)
     timings["tuning_s"] = time.perf_counter() - t0
     run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
-    zn = _design_runs(tuned, out, seed_list, **run_kw)
-    ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
-    timings.update(zn["timings"])
-    t2 = time.perf_counter()
-    sens_seeds = seed_list[:SENSITIVITY_SEEDS]
-    sens = sensitivity(tuned, SENSITIVITY_SPEEDS[bool(quick)], out, workers, progress, dt,
-                       sens_seeds, scheduler=scheduler)
-    timings["sensitivity_s"] = time.perf_counter() - t2
-    entry, ds2 = (None, None) if second is None else _second_design(
-        second, tuned, out, seed_list, run_kw, timings)
+    early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
+    try:
+        zn = _design_runs(tuned, out, seed_list, **run_kw)
+        ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
+        timings.update(zn["timings"])
+        t2 = time.perf_counter()
+        sens_seeds = seed_list[:SENSITIVITY_SEEDS]
+        sens = sensitivity(tuned, SENSITIVITY_SPEEDS[bool(quick)], out, workers, progress, dt,
+                           sens_seeds, scheduler=scheduler)
+        timings["sensitivity_s"] = time.perf_counter() - t2
+        entry, ds2 = (None, None) if second is None else _second_design(
+            second, tuned, out, seed_list, run_kw, timings, early)
+    finally:
+        if early is not None:
+            early.cancel()
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
         figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"])), tmp)

@@ -20,6 +20,7 @@ per m, g_d A s/m per m), accelerations m/s^2, gaps m (mm in the report), voltage
 
 from __future__ import annotations
 
+import functools
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +102,19 @@ def second_design(gains=None, design: str = "zn",
 def gains_of(p: prm.Parameters) -> dict:
     """The controller's gains (keys of :data:`GAINS`, SI units of ``[controller]``)."""
     return {k: float(getattr(p.controller, k)) for k in GAINS}
+
+
+def start_design(second: SecondDesign | None, tuned: prm.Parameters, out: Path):
+    """The robust design (:func:`design_params`) started in a forked child, to run beside the
+    Z-N design's sweep (its progress messages off; the same numbers): a
+    :class:`~maglev_ctrl.design.jobs.Running` whose ``finish()["design"]`` is
+    ``design_params``' value, or None for no robust design (a design file needs no work)."""
+    if second is None or second.kind != "robust":
+        return None
+    from ..design.jobs import Job, start_jobs
+
+    task = functools.partial(design_params, second, tuned, out, False)
+    return start_jobs([Job(tasks=[("design", task)])], background=True)
 
 
 def design_params(second: SecondDesign, tuned: prm.Parameters, out: Path,

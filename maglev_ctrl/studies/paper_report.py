@@ -412,8 +412,12 @@ def _failed(failed: list[dict]) -> list[str]:
 
 
 def _time(timings: dict) -> list[str]:
+    note = (" The robust design ran in a second process beside the Z-N design's runs (its "
+            "own time above); the study waited for it only as long as \"robust design wait\"."
+            if "robust_design_wait_s" in timings else "")
     return ["## Time\n",
-            ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in timings.items()) + ".\n"]
+            ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in timings.items())
+            + "." + note + "\n"]
 
 
 def _mechanism(peaks: list[dict]) -> list[str]:
