@@ -54,29 +54,34 @@ class Route:
         L = self.model.params.guideway.span_length_m
         return np.floor(self.magnet_positions(t).min(axis=0) / L + 1e-12).astype(int)
 
-    def forcing(self, t: np.ndarray, first_span: np.ndarray, n_spans: int) -> dict:
-        """Mode shapes at the magnets for spans ``first_span + 0..n_spans-1`` and the rail.
-
-        Returns Phi, dPhi of shape (len(t), K, n_spans * n_modes) and r, rdot of shape
-        (len(t), K). Rigid spans (approach, departure, ``guideway.model = 'rigid'``) get zeros.
+    def forcing(self, t: np.ndarray, first_span, n_spans: int) -> np.ndarray:
+        """The Newmark step's forcing rows ``f = [vec Phi, vec dPhi, r, rdot]`` of the steps
+        at times ``t`` (s), for the window of spans ``first_span + 0..n_spans-1`` (0-based;
+        one int, or one per step): shape (len(t), 2 S nm K + 2 K), C-ordered (each step's
+        row contiguous). ``Phi[k, j]``: mode shape ``j`` of the window (span ``j // nm``, mode
+        ``j % nm + 1``) at magnet ``k``, stored with the magnet fastest (``f[j K + k]``);
+        ``dPhi`` its slope (1/m); ``r``, ``rdot``: the rail irregularity under each magnet
+        (m) and its rate ``v dr/dx`` (m/s). Rigid spans (approach, departure,
+        ``guideway.model = 'rigid'``) and magnets off a span get zeros.
         """
         m = self.model
         g = m.params.guideway
-        L, nm, K = g.span_length_m, g.modes_per_span, m.layout.n_magnets
-        x = self.magnet_positions(t)                                  # (K, T)
-        spans = first_span[None, :] + np.arange(n_spans)[:, None]     # (S, T)
-        xi = x[None, :, :] - spans[:, None, :] * L                    # (S, K, T)
-        phi, dphi = mode_shapes_at(m, xi.ravel())                     # (S K T, nm) each
-        phi = phi.T.reshape(nm, n_spans, K, len(t))
-        dphi = dphi.T.reshape(nm, n_spans, K, len(t))
-        flexible = (spans >= 0) & (spans < g.n_spans) & (g.model == "modal")   # (S, T)
-        phi = phi * flexible[None, :, None, :]
-        dphi = dphi * flexible[None, :, None, :]
-        # -> (T, K, S*nm) with the mode index fastest inside each span block
-        Phi = np.transpose(phi, (3, 2, 1, 0)).reshape(len(t), K, n_spans * nm)
-        dPhi = np.transpose(dphi, (3, 2, 1, 0)).reshape(len(t), K, n_spans * nm)
-        r, drdx = m.rail_irregularity_fast(x)
-        return dict(Phi=Phi, dPhi=dPhi, r=r.T, rdot=(self.speed_m_s * drdx).T)
+        L, nm, K, S, T = g.span_length_m, g.modes_per_span, m.layout.n_magnets, n_spans, len(t)
+        x = self.magnet_positions(t)                                     # (K, T)
+        spans = np.broadcast_to(first_span, (T,))[:, None] + np.arange(S)[None, :]   # (T, S)
+        xi = x.T[:, None, :] - spans[:, :, None] * L                      # (T, S, K)
+        flexible = (spans >= 0) & (spans < g.n_spans) & (g.model == "modal")   # (T, S)
+        phi, dphi = mode_shapes_at(m, xi.ravel())                        # (T S K, nm) each
+        a = S * nm * K
+        out = np.empty((T, 2 * a + 2 * K))
+        # (T, S, K, nm) -> (T, S, nm, K): the mode index outside the magnet index in a span
+        for cols, f in ((slice(0, a), phi), (slice(a, 2 * a), dphi)):
+            f = f.reshape(T, S, K, nm) * flexible[:, :, None, None]
+            out[:, cols] = f.transpose(0, 1, 3, 2).reshape(T, a)
+        r, drdx = m.rail_irregularity_fast(x.T)                          # (T, K) each
+        out[:, 2 * a:2 * a + K] = r
+        np.multiply(self.speed_m_s, drdx, out=out[:, 2 * a + K:])
+        return out
 
 
 #: points per call of the compiled, mapped mode shapes (:func:`mode_shapes_at`)

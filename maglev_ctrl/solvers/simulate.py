@@ -312,12 +312,9 @@ def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
 def _forcing_vector(route: Route, tt: np.ndarray, s, n_window: int) -> np.ndarray:
     """The step's forcing ``f = [vec Phi, vec dPhi, r, rdot]`` (columns: the steps ``tt``)
     for the window starting at span ``s`` (one span, or one per step; :func:`~maglev_ctrl.
-    solvers.newmark.model_rhs`). A transposed view of a C-ordered (step, f) array."""
-    fr = route.forcing(tt, np.full(len(tt), s), n_window)
-    T = len(tt)
-    return np.concatenate([fr["Phi"].transpose(0, 2, 1).reshape(T, -1),
-                           fr["dPhi"].transpose(0, 2, 1).reshape(T, -1),
-                           fr["r"], fr["rdot"]], axis=1).T
+    solvers.newmark.model_rhs`): a transposed view of the C-ordered (step, f) array of
+    :meth:`~maglev_ctrl.solvers.route.Route.forcing`."""
+    return route.forcing(tt, s, n_window).T
 
 
 def _newmark_channels(model: Model, nw) -> tuple[list, list, list]:
