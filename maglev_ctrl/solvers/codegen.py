@@ -24,7 +24,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compiled", "cache_dir"]
+__all__ = ["compiled", "cache_dir", "enabled"]
 
 _loaded: dict[str, ca.Function] = {}
 _warned = False
@@ -32,6 +32,11 @@ _warned = False
 
 def cache_dir() -> Path:
     return Path(os.environ.get("MAGLEV_CTRL_CACHE", Path.home() / ".cache" / "maglev_ctrl"))
+
+
+def enabled() -> bool:
+    """Compilation is on (``MAGLEV_CTRL_COMPILE`` is not ``0``)."""
+    return os.environ.get("MAGLEV_CTRL_COMPILE", "1") != "0"
 
 
 def _compiler() -> str | None:
@@ -44,7 +49,7 @@ def _compiler() -> str | None:
 def compiled(fun: ca.Function) -> ca.Function:
     """``fun`` as a compiled external Function (same name, inputs and outputs)."""
     global _warned
-    if os.environ.get("MAGLEV_CTRL_COMPILE", "1") == "0":
+    if not enabled():
         return fun
     cc = _compiler()
     if cc is None:

@@ -31,8 +31,6 @@ aero ratio); every file is written atomically through :mod:`maglev_ctrl.files`.
 from __future__ import annotations
 
 import functools
-
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -52,6 +50,7 @@ from .paper_checks import step_size_check
 from .paper_sensitivity import sensitivity
 from .paper_verdicts import (BANDS, CLAIMS, _sel, band_ratios, claim_verdicts,
                              status_names)
+from .prebuild import actuator_variant, compile_ahead, modal_variant, study_variants
 
 __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "band_ratios",
            "status_names", "step_size_check", "DEFAULT_SEEDS",
@@ -237,9 +236,8 @@ def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict
     """The claims re-checked with one more girder mode per span (``out/modal_check``); ``kw``
     as :func:`_recheck`'s."""
     n = params.guideway.modes_per_span
-    more = params.replace(**{"guideway.modes_per_span": n + 1})
-    speeds, rows, failed, changes = _recheck(more, ds, out / "modal_check", part="modal check",
-                                             **kw)
+    speeds, rows, failed, changes = _recheck(modal_variant(params), ds, out / "modal_check",
+                                             part="modal check", **kw)
     return dict(label=f"{n + 1} instead of {n} girder modes per span", folder="modal_check",
                 seed=int(params.irregularity.seed),
                 base=f"{n} modes", variant=f"{n + 1} modes", speeds_kmh=speeds, claims=rows,
@@ -252,12 +250,11 @@ def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict
 def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict | None:
     """The claims re-checked with the amplifier of ``verdict.check_voltage_limit_V``
     (``out/actuator_check``); None when that is no tighter than the study's own amplifier."""
-    limit = params.verdict.check_voltage_limit_V
-    if not math.isfinite(limit) or limit >= params.magnet.voltage_limit_V:
+    limit, variant = params.verdict.check_voltage_limit_V, actuator_variant(params)
+    if variant is None:
         return None
-    speeds, rows, failed, changes = _recheck(params.replace(**{"magnet.voltage_limit_V": limit}),
-                                             ds, out / "actuator_check", part="actuator check",
-                                             **kw)
+    speeds, rows, failed, changes = _recheck(variant, ds, out / "actuator_check",
+                                             part="actuator check", **kw)
     return dict(label=f"a {limit:g} V amplifier (coil voltage saturation, current >= 0, "
                       "anti-windup)", folder="actuator_check", base="ideal amplifier",
                 seed=int(params.irregularity.seed),
@@ -553,11 +550,12 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     out, timings, t0 = Path(out), {}, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     params, dt, step_choice = _study_step(params, dt)
-    tuning, tuned = _tune(params, out, quick)
-    timings["tuning_s"] = time.perf_counter() - t0
-    run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
-    early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
+    ahead, early = compile_ahead(study_variants(params, out)), None   # steps beside the tuning
     try:
+        tuning, tuned = _tune(params, out, quick)
+        timings["tuning_s"] = time.perf_counter() - t0
+        run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
+        early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
         zn = _design_runs(tuned, out, seed_list, **run_kw)
         ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
         timings.update(zn["timings"])
@@ -569,8 +567,9 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
         entry, ds2 = (None, None) if second is None else _second_design(
             second, tuned, out, seed_list, run_kw, timings, early)
     finally:
-        if early is not None:
-            early.cancel()
+        for child in (early, ahead):
+            if child is not None:
+                child.cancel()
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
         figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"])), tmp)

@@ -1,0 +1,103 @@
+"""The paper study's model variants, and their Newmark steps compiled ahead in a forked child.
+
+Every structure of the model (magnets, modes per span, amplifier, aerodynamic table) has its
+own Newmark step, compiled once per machine into the compile cache
+(:mod:`~maglev_ctrl.solvers.codegen`, 3-4 s of gcc each on a 2-core machine). A sweep
+compiles its step in this process before it forks its workers, with the second core idle;
+the study has seven structures (its runs, one more girder mode, the check amplifier, four
+aerodynamic tables). :func:`compile_ahead` compiles them in a forked child started before
+the tuning, so that on a fresh machine (cold cache) the compilation runs beside the study's
+other work and each sweep finds its step in the cache. With a warm cache the child only
+finds them there. The child computes nothing the study reads but the cache's files (each
+written atomically, identical whoever compiles it): no number changes.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..physics import parameters as prm
+
+__all__ = ["modal_variant", "actuator_variant", "study_variants", "compile_ahead"]
+
+
+def modal_variant(params: prm.Parameters) -> prm.Parameters:
+    """``params`` with one more girder mode per span (the modal check)."""
+    return params.replace(**{"guideway.modes_per_span": params.guideway.modes_per_span + 1})
+
+
+def actuator_variant(params: prm.Parameters) -> prm.Parameters | None:
+    """``params`` with the amplifier of ``verdict.check_voltage_limit_V`` (the actuator
+    check), or None when that is no tighter than the parameters' own amplifier."""
+    limit = params.verdict.check_voltage_limit_V
+    if not math.isfinite(limit) or limit >= params.magnet.voltage_limit_V:
+        return None
+    return params.replace(**{"magnet.voltage_limit_V": limit})
+
+
+def study_variants(params: prm.Parameters, out) -> list[prm.Parameters]:
+    """The model structures of the paper study of ``params`` (output folder ``out``: the
+    sensitivity's table variants are written there, as the sensitivity writes them)."""
+    from .paper_sensitivity import VARIANTS, _variant_params
+
+    found = [params, modal_variant(params), actuator_variant(params)]
+    found += [_variant_params(params, out, key) for key in VARIANTS]
+    return [p for p in found if p is not None]
+
+
+@functools.cache
+def _source_hash() -> str:
+    """sha256 of the model's and the solvers' source (a code change voids every marker)."""
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256(ca.__version__.encode())
+    for path in sorted([*root.glob("physics/*.py"), *root.glob("solvers/*.py")]):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _marker(params: prm.Parameters) -> Path:
+    """The cache's marker that ``params``' structure has been compiled (module docstring)."""
+    from ..solvers.codegen import cache_dir
+
+    text = prm.structural_text(params)
+    table = Path(params.aero.table) if params.aero.table else None
+    if table is not None and table.is_file():
+        text += table.read_text()
+    key = hashlib.sha256((text + _source_hash()).encode()).hexdigest()[:20]
+    return cache_dir() / f"prebuilt_{key}"
+
+
+def _build(params: prm.Parameters) -> None:
+    """Build ``params``' model, compile its Newmark step and mode shapes (into the compile
+    cache) and leave its marker there when both are compiled."""
+    from ..physics.model import Model
+    from ..solvers.newmark import newmark_for
+    from ..solvers.route import mode_shapes_at
+
+    model = Model(params)
+    step = newmark_for(model).step_fast
+    mode_shapes_at(model, np.zeros(1))
+    if step.class_name() == "External":
+        _marker(params).touch()
+
+
+def compile_ahead(variants: list[prm.Parameters]):
+    """Start a forked child compiling the steps of ``variants`` (module docstring); returns
+    its :class:`~maglev_ctrl.design.jobs.Running` (``cancel()`` it when the study ends), or
+    None where a child cannot be forked, compilation is off (each sweep then builds its
+    own, as before) or every variant has its marker."""
+    from ..design.jobs import Job, start_jobs
+    from ..solvers.codegen import enabled
+
+    todo = [p for p in variants if not _marker(p).exists()] if enabled() else []
+    if not todo:
+        return None
+    jobs = [Job(tasks=[(i, lambda p=p: _build(p))]) for i, p in enumerate(todo)]
+    running = start_jobs(jobs, background=True)
+    return running if running.child is not None else None
