@@ -12,7 +12,7 @@ import pytest
 
 from maglev_ctrl.physics import aero as aero_mod
 from maglev_ctrl.errors import EquilibriumError
-from maglev_ctrl.physics.model import Model, kmh
+from maglev_ctrl.physics.model import Model, kmh, mode_shape_function
 from maglev_ctrl.physics.parameters import paper
 
 
@@ -80,6 +80,21 @@ def _plant_jacobians(model, x, p):
     f = ca.Function("f", [xs], [ca.vertcat(F, g)])
     J = ca.Function("J", [xs], [ca.jacobian(ca.vertcat(F, g), xs)])
     return f, np.asarray(J(x))
+
+
+@pytest.mark.parametrize("n_modes", [1, 3, 8])
+def test_mode_shapes_are_the_sines_of_eq_1(n_modes):
+    """sin(n pi xi / L) and its slope (numpy's own sine) inside the span, zero outside: the
+    angle-sum recurrence of the model stays within a few 1e-15."""
+    L = 25.0
+    xi = np.linspace(-2.0, L + 2.0, 5001)
+    phi, dphi = (np.asarray(v) for v in mode_shape_function(L, n_modes)(xi[None, :]))
+    n = np.arange(1, n_modes + 1)[:, None]
+    on = (xi >= 0) & (xi < L)
+    np.testing.assert_allclose(phi, np.sin(n * np.pi * xi / L) * on, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dphi * L / (n * np.pi), np.cos(n * np.pi * xi / L) * on,
+                               rtol=0, atol=1e-14)
+    assert not phi[:, ~on].any() and not dphi[:, ~on].any()
 
 
 def test_girder_first_frequency_from_the_model(model):

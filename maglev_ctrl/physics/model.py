@@ -89,13 +89,21 @@ def mode_shape_function(span_length: float, n_modes: int) -> ca.Function:
     """``mode_shapes(xi) -> (phi[n], dphi_dx[n])``: sin(n pi xi/L) and its slope, zero off-span.
 
     ``xi`` is the local coordinate of one span (0 at its left support); outside
-    ``0 <= xi < L`` both outputs are zero (the Heaviside window of eqs 1 and 12).
+    ``0 <= xi < L`` both outputs are zero (the Heaviside window of eqs 1 and 12). The
+    higher modes come from sin and cos of pi xi / L by the angle-sum rule (a third of the
+    transcendental calls with three modes; equal to the direct sines to a few 1e-15, a
+    test for up to 8 modes).
     """
     xi = ca.SX.sym("xi")
-    n = ca.DM(np.arange(1, n_modes + 1))
+    theta = math.pi * xi / span_length
     on = ca.logic_and(xi >= 0, xi < span_length)
-    phi = ca.if_else(on, ca.sin(n * math.pi * xi / span_length), 0)
-    dphi = ca.if_else(on, (n * math.pi / span_length) * ca.cos(n * math.pi * xi / span_length), 0)
+    # zero off-span from the first mode on (the generated code then skips sin and cos there)
+    s, c = [ca.if_else(on, ca.sin(theta), 0)], [ca.if_else(on, ca.cos(theta), 0)]
+    for _ in range(1, n_modes):   # sin, cos of (n + 1) theta by the angle-sum rule: 2 sin/cos
+        s.append(s[-1] * c[0] + c[-1] * s[0])           # a point instead of 2 n (round-off)
+        c.append(c[-1] * c[0] - s[-2] * s[0])
+    k = ca.DM(np.arange(1, n_modes + 1) * math.pi / span_length)
+    phi, dphi = ca.vertcat(*s), k * ca.vertcat(*c)
     return ca.Function("mode_shapes", [xi], [phi, dphi], ["xi"], ["phi", "dphi_dx"])
 
 
