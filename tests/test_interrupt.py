@@ -119,6 +119,11 @@ def test_a_signal_during_stepping_raises_run_interrupted_with_the_partial_run(
     either way RunInterrupted carries the run up to the first chunk, finite, marked as
     interrupted; the SIGINT handler is the default one again afterwards."""
     seen, _ = signal_after_first_chunk
+    # what this test needs of the process (it failed once in a long run for a reason not
+    # found): the default SIGINT handler, SIGINT not blocked in this thread
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, \
+        signal.getsignal(signal.SIGINT)
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, []), "SIGINT blocked"
     model = Model(paper().replace(**{"guideway.n_spans": 2}))
     with pytest.raises(RunInterrupted) as info:
         sim.simulate(model, 300.0, integrator=integrator, reference_tol=1e-6)
