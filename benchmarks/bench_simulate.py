@@ -27,12 +27,13 @@ from scipy.integrate import solve_ivp
 
 from maglev_ctrl import Model, paper, simulate
 from maglev_ctrl.physics.model import Model as _Model
+from maglev_ctrl.solvers import newmark_run as _run
 from maglev_ctrl.solvers import simulate as _sim
 from maglev_ctrl.solvers.newmark import NewmarkIntegrator, newmark_for
 from maglev_ctrl.solvers.reference import (reference_initial_state, reference_ode,
                                            reference_state_scale)
 from maglev_ctrl.solvers.route import Route
-from maglev_ctrl.solvers.simulate import _forcing_vector
+from maglev_ctrl.solvers.newmark_run import forcing_vector
 
 
 def metrics_from_states(model, route, p, sol_t, sol_x):
@@ -60,8 +61,8 @@ def _best(fun, reps=7):
 
 #: where a run's time goes: label -> (owner, attribute) timed inside simulate
 PHASES = {"step (in the run)": (NewmarkIntegrator, "run_steps"),
-          "forcing": (_sim, "_forcing_vector"), "checks": (_sim, "first_failure"),
-          "histories": (_sim, "_newmark_histories"), "dataset + summary": (_sim, "_assemble"),
+          "forcing": (_run, "forcing_vector"), "checks": (_run, "first_failure"),
+          "histories": (_run, "newmark_histories"), "dataset + summary": (_sim, "_assemble"),
           "trim": (_Model, "equilibrium")}
 #: the same split before issue 12's overhead work (700 km/h, 1 ms, best of 15 warm runs,
 #: machine shared), us/step
@@ -180,10 +181,10 @@ def main():
     p = pi.vector()
     route = Route(model, pi.speed_m_s, pi.dt_s)
     tt = np.arange(1, 1025) * pi.dt_s + 1.0
-    f = _forcing_vector(route, tt, 0, model.layout.n_window)
+    f = forcing_vector(route, tt, 0, model.layout.n_window)
     X0 = nw.rest_state(model.equilibrium(pi))
     per_step = _best(lambda: nw.run_steps(X0, f, p)) / 1024
-    forcing = _best(lambda: _forcing_vector(route, tt, 0, model.layout.n_window)) / 1024
+    forcing = _best(lambda: forcing_vector(route, tt, 0, model.layout.n_window)) / 1024
     all_in = warm.wall_time_s / steps
     print(f"Newmark at {args.speed:g} km/h, dt {args.dt * 1e3:g} ms: {steps} steps, "
           f"cold {cold.wall_time_s:.3f} s, warm {warm.wall_time_s:.3f} s, Newton iterations "

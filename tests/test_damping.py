@@ -118,7 +118,7 @@ def test_released_span_vibrates_as_an_independent_integration():
     coordinates match solve_ivp of m q'' + c q' + k q = 0 (c = 2 zeta w m, from the requested
     ratios) from the release state, to 1e-8 of each mode's peak."""
     from maglev_ctrl.solvers.route import Route
-    from maglev_ctrl.solvers.simulate import _run_newmark
+    from maglev_ctrl.solvers.newmark_run import run_newmark
 
     zeta = np.array([0.02, 0.05, 0.1])
     params = P.replace(**{"guideway.n_spans": 2, "guideway.damping_model": "modal",
@@ -126,7 +126,7 @@ def test_released_span_vibrates_as_an_independent_integration():
     model = Model(params)
     p = model.run_inputs(50.0)
     route = Route(model, p.speed_m_s, p.dt_s)
-    traj = _run_newmark(model, route, p, model.equilibrium(p))
+    traj = run_newmark(model, route, p, model.equilibrium(p))
     assert traj["error"] is None
     x_rear = route.magnet_positions(traj["time"]).min(axis=0)
     k_rel = int(np.argmax(x_rear >= L - 1e-9))                # rear magnet leaves span 1

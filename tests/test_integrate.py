@@ -124,14 +124,14 @@ def test_forcing_blocks_and_chunk_checks_do_not_change_a_run(monkeypatch, kw):
     so does a block shorter than a chunk."""
     import xarray.testing
 
-    from maglev_ctrl.solvers import simulate as sim
+    from maglev_ctrl.solvers import newmark_run
 
     model = Model(paper().replace(**{"guideway.n_spans": 3, **kw}))
     fast = simulate(model, 500.0, aero=True)
     calls = []
-    forcing = sim._forcing_vector
-    monkeypatch.setattr(sim, "_forcing_vector", lambda *a: calls.append(1) or forcing(*a))
-    monkeypatch.setattr(sim, "FORCING_STEPS", 1)          # one call per chunk, as before
+    forcing = newmark_run.forcing_vector
+    monkeypatch.setattr(newmark_run, "forcing_vector", lambda *a: calls.append(1) or forcing(*a))
+    monkeypatch.setattr(newmark_run, "FORCING_STEPS", 1)          # one call per chunk, as before
     per_chunk = simulate(model, 500.0, aero=True)
     assert len(calls) > 3
     fast.dataset.attrs.pop("wall_time_s")

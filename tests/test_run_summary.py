@@ -32,7 +32,9 @@ from conftest import SHORT, cli_main, write
 from maglev_ctrl.physics.comfort import ride_comfort
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import loads, paper
+from maglev_ctrl.solvers import run_report
 from maglev_ctrl.solvers import simulate as sim
+from maglev_ctrl.solvers.newmark_run import run_newmark
 from maglev_ctrl.solvers.route import Route
 from maglev_ctrl.studies.sweep import run_sweep
 from maglev_ctrl.studies.sweep_store import RESPONSES, RUN_FILE_VERSION
@@ -109,7 +111,7 @@ def test_departure_max_includes_the_free_vibration_after_exit(smooth_model):
     p = model.run_inputs(SPEED)
     if P.simulation.girder_period_match:                 # as simulate runs Newmark
         p = p.replace(period_match=1.0)
-    traj = sim._run_newmark(model, Route(model, p.speed_m_s, p.dt_s), p, model.equilibrium(p))
+    traj = run_newmark(model, Route(model, p.speed_m_s, p.dt_s), p, model.equilibrium(p))
     np.testing.assert_array_equal(traj["time"], ds.time.values)      # the same run
     q_end, v_end = traj["girder"][0][-1][:, -1], traj["girder"][1][-1][:, -1]
     if P.simulation.girder_period_match and P.guideway.n_spans - 1 not in traj["released_spans"]:
@@ -160,7 +162,7 @@ def test_departure_max_agrees_with_idas_over_a_longer_run_out(smooth_model):
 
 
 def fake_model(c):
-    """What ``_free_tail`` reads of a model: the paper's span, damping ``c`` per mode."""
+    """What ``free_tail`` reads of a model: the paper's span, damping ``c`` per mode."""
     m, _, k = modal_constants(paper3())
     return SimpleNamespace(modal_mass=m, modal_stiffness=k, modal_damping=np.asarray(c, float))
 
@@ -171,9 +173,9 @@ def test_free_tail_stops_only_when_no_later_value_can_be_larger(c):
     maxima over TAIL_PERIODS_MAX periods of mode 1 of an independent integration."""
     model = fake_model(c)
     dt, q0, v0 = 1e-3, np.array([2e-4, 5e-5, -3e-5]), np.array([-1e-2, 2e-2, 8e-3])
-    tail, tau, modes = sim._free_tail(model, q0, v0, dt, 0.0, np.zeros(3))
+    tail, tau, modes = run_report.free_tail(model, q0, v0, dt, 0.0, np.zeros(3))
     period = 2 * math.pi / math.sqrt(model.modal_stiffness[0] / model.modal_mass)
-    n = math.ceil(sim.TAIL_PERIODS_MAX * period / dt)
+    n = math.ceil(run_report.TAIL_PERIODS_MAX * period / dt)
     a = integrate_free(q0, v0, model.modal_mass, model.modal_damping, model.modal_stiffness,
                        dt, n)
     total = np.abs(a @ np.array([1.0, 0.0, -1.0]))
@@ -183,7 +185,7 @@ def test_free_tail_stops_only_when_no_later_value_can_be_larger(c):
                                rtol=1e-8)
     # a maximum so far above every later value: nothing is evaluated, nothing changes
     big = 10 * total.max()
-    assert sim._free_tail(model, q0, v0, dt, big, np.full(3, big))[:2] == (0.0, 0.0)
+    assert run_report.free_tail(model, q0, v0, dt, big, np.full(3, big))[:2] == (0.0, 0.0)
 
 
 # ---- ride comfort and actuator -------------------------------------------------------------------
@@ -224,9 +226,9 @@ def test_saturated_fraction_counts_steps_with_any_magnet_at_the_limit():
     V[2, 2] = -lim * (1 - 1e-12)                 # at it within round-off, negative
     V[3, 1] = lim * (1 - 1e-6)                   # below
     V[4, :] = 2 * lim                            # beyond (all magnets: counts once)
-    out = sim._actuator(V, np.ones_like(V), lim)
+    out = run_report.actuator(V, np.ones_like(V), lim)
     assert out["saturated_fraction"] == pytest.approx(3 / 10, rel=1e-15)
-    assert sim._actuator(V, np.ones_like(V), math.inf)["saturated_fraction"] == 0.0
+    assert run_report.actuator(V, np.ones_like(V), math.inf)["saturated_fraction"] == 0.0
     assert out["voltage_peak_V"] == 500.0
 
 
