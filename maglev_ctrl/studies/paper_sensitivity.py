@@ -32,7 +32,7 @@ from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_verdicts import _aero_ratio
 
-__all__ = ["VARIANTS", "variant_table", "sensitivity"]
+__all__ = ["VARIANTS", "variant_table", "variant_params", "sensitivity"]
 
 #: the table variants: key -> (folder under ``sensitivity/``, label in the report)
 VARIANTS = {
@@ -71,7 +71,7 @@ def variant_table(table_path: str, out_csv: Path, kind: str) -> Path:
     return out_csv
 
 
-def _variant_params(params: prm.Parameters, out: Path, key: str) -> prm.Parameters:
+def variant_params(params: prm.Parameters, out: Path, key: str) -> prm.Parameters:
     if key == "x2":
         return params.replace(**{"aero.scale": 2.0 * params.aero.scale})
     folder = VARIANTS[key][0]
@@ -97,7 +97,7 @@ def sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress, dt
     rows = []
     for key in variants:
         folder, name = VARIANTS[key]
-        p = _variant_params(params, out, key)
+        p = variant_params(params, out, key)
         ds = run_sweep(p, speeds, aero=("on", "off"), seeds=seeds,
                        out=out / "sensitivity" / folder, workers=workers,
                        scheduler=scheduler, progress=progress)

@@ -43,11 +43,13 @@ def actuator_variant(params: prm.Parameters) -> prm.Parameters | None:
 
 def study_variants(params: prm.Parameters, out) -> list[prm.Parameters]:
     """The model structures of the paper study of ``params`` (output folder ``out``: the
-    sensitivity's table variants are written there, as the sensitivity writes them)."""
-    from .paper_sensitivity import VARIANTS, _variant_params
+    sensitivity's table variants are written there, as the sensitivity writes them). Known
+    before the tuning: the tuned gains are run inputs, not structure (a derivative gain
+    would be, and the Z-N rules set none)."""
+    from .paper_sensitivity import VARIANTS, variant_params
 
     found = [params, modal_variant(params), actuator_variant(params)]
-    found += [_variant_params(params, out, key) for key in VARIANTS]
+    found += [variant_params(params, out, key) for key in VARIANTS]
     return [p for p in found if p is not None]
 
 
