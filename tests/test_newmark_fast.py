@@ -7,7 +7,7 @@ import pytest
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import paper
 from maglev_ctrl.solvers.newmark import NewmarkIntegrator
-from maglev_ctrl.solvers.route import Route, mode_shapes_at
+from maglev_ctrl.solvers.route import SHAPE_BLOCK, Route
 from maglev_ctrl.solvers.newmark_run import forcing_vector
 
 
@@ -68,11 +68,41 @@ def test_step_function_with_run_constants_equals_core():
         np.testing.assert_array_equal(u, v)
 
 
-def test_mode_shapes_at_equals_model_function():
-    """The compiled block evaluation equals ``model.mode_shapes`` (blocks and padding)."""
-    m = Model(paper())
-    xi = np.linspace(-3.0, m.params.guideway.span_length_m + 3.0, 1000)
-    phi, dphi = mode_shapes_at(m, xi)
-    ref_phi, ref_dphi = m.mode_shapes(xi[None, :])
-    np.testing.assert_allclose(phi, np.asarray(ref_phi).T, rtol=1e-14, atol=1e-15)
-    np.testing.assert_allclose(dphi, np.asarray(ref_dphi).T, rtol=1e-14, atol=1e-15)
+@pytest.mark.parametrize("model_kind", ["modal", "rigid"])
+@pytest.mark.parametrize("modes", [1, 3, 4])
+def test_forcing_equals_the_mode_shapes_of_every_magnet_and_span(model_kind, modes):
+    """Route.forcing's compiled window rows equal ``model.mode_shapes`` evaluated point by
+    point at each magnet's local coordinate on each window span (zero on rigid spans and off
+    a span), and its rail rows the tabulated profile, for a step count that is not a whole
+    number of blocks and a window span per step that runs from before span 1 to past the
+    last."""
+    pr = paper().replace(**{"guideway.modes_per_span": modes, "guideway.model": model_kind})
+    m = Model(pr)
+    g, K, S = pr.guideway, m.layout.n_magnets, m.layout.n_window
+    p = m.run_inputs(500.0, aero_on=True, dt=2e-3)
+    route = Route(m, p.speed_m_s, p.dt_s)
+    t = np.arange(1, route.n_steps + 1) * p.dt_s
+    assert len(t) % SHAPE_BLOCK and len(t) > SHAPE_BLOCK
+    first = route.rear_span(t)
+    assert first.min() < 0 and first.max() >= g.n_spans - 1
+    f = route.forcing(t, first, S)
+    x = route.magnet_positions(t)                                       # (K, T)
+    xi = x[None, :, :] - (first[None, None, :] + np.arange(S)[:, None, None]) * g.span_length_m
+    phi, dphi = (np.asarray(a).reshape(modes, S, K, len(t))
+                 for a in m.mode_shapes(xi.reshape(1, -1)))             # (mode, span, K, T)
+    span = first[None, :] + np.arange(S)[:, None]                       # (S, T)
+    flexible = (span >= 0) & (span < g.n_spans) & (model_kind == "modal")
+    phi, dphi = phi * flexible[None, :, None, :], dphi * flexible[None, :, None, :]
+    a = S * modes * K
+    # f[(j nm + n) K + k] = Phi[k, j nm + n]: span j, mode n, magnet k
+    np.testing.assert_array_equal(f[:, :a], phi.transpose(3, 1, 0, 2).reshape(len(t), a))
+    np.testing.assert_array_equal(f[:, a:2 * a], dphi.transpose(3, 1, 0, 2).reshape(len(t), a))
+    if model_kind == "modal":
+        assert np.count_nonzero(f[:, :a]) > 0.3 * a * len(t) / S
+    r, drdx = m.rail_irregularity_fast(x.T)
+    np.testing.assert_array_equal(f[:, 2 * a:2 * a + K], r)
+    np.testing.assert_array_equal(f[:, 2 * a + K:], p.speed_m_s * drdx)
+    one = route.forcing(t[:5], 3, S)                                    # one span for all steps
+    np.testing.assert_array_equal(one, route.forcing(t[:5], np.full(5, 3), S))
+
+

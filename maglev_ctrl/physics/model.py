@@ -46,8 +46,8 @@ from .inputs import RunInputs
 from .layout import VEHICLE_DOFS, Layout  # noqa: F401  (re-exported: model.Layout)
 from .parameters import Parameters
 
-__all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "kmh", "N_INPUTS",
-           "schedule_band", "scheduled_gains", "require_one_gain_set"]
+__all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "window_shape_function",
+           "kmh", "N_INPUTS", "schedule_band", "scheduled_gains", "require_one_gain_set"]
 
 
 
@@ -95,16 +95,61 @@ def mode_shape_function(span_length: float, n_modes: int) -> ca.Function:
     test for up to 8 modes).
     """
     xi = ca.SX.sym("xi")
+    phi, dphi = _shapes(xi, _on_span(xi, span_length), span_length, n_modes)
+    return ca.Function("mode_shapes", [xi], [phi, dphi], ["xi"], ["phi", "dphi_dx"])
+
+
+def _on_span(xi, span_length: float):
+    """``0 <= xi < L``: the point is on the span (SX)."""
+    return ca.logic_and(xi >= 0, xi < span_length)
+
+
+def _shapes(xi, on, span_length: float, n_modes: int):
+    """sin(n pi xi/L) and n pi/L cos(n pi xi/L), n = 1..n_modes (SX columns), zero where
+    ``on`` is false (:func:`mode_shape_function`)."""
     theta = math.pi * xi / span_length
-    on = ca.logic_and(xi >= 0, xi < span_length)
     # zero off-span from the first mode on (the generated code then skips sin and cos there)
     s, c = [ca.if_else(on, ca.sin(theta), 0)], [ca.if_else(on, ca.cos(theta), 0)]
     for _ in range(1, n_modes):   # sin, cos of (n + 1) theta by the angle-sum rule: 2 sin/cos
         s.append(s[-1] * c[0] + c[-1] * s[0])           # a point instead of 2 n (round-off)
         c.append(c[-1] * c[0] - s[-2] * s[0])
     k = ca.DM(np.arange(1, n_modes + 1) * math.pi / span_length)
-    phi, dphi = ca.vertcat(*s), k * ca.vertcat(*c)
-    return ca.Function("mode_shapes", [xi], [phi, dphi], ["xi"], ["phi", "dphi_dx"])
+    return ca.vertcat(*s), k * ca.vertcat(*c)
+
+
+def window_shape_function(span_length: float, n_modes: int, offsets, n_window: int,
+                          n_spans: int, modal: bool) -> ca.Function:
+    """``window_shapes([x_mid; s]) -> f``: the mode-shape rows of the Newmark step's forcing
+    (:func:`~maglev_ctrl.solvers.newmark.model_rhs`) with the frame midpoint at ``x_mid``
+    (m, x = 0 at the left support of span 1) and the window starting at span ``s``
+    (0-based): ``f = [vec Phi, vec dPhi, 0 (2 K rail rows)]``, ``Phi[k, j nm + n - 1]`` =
+    :func:`mode_shape_function`'s ``phi[n]`` of magnet ``k`` (at ``x_mid + offsets[k]``) on
+    window span ``j`` (local coordinate ``x_k - (s + j) L``), zero where the magnet is off
+    that span or the span is rigid (outside ``0 .. n_spans - 1``, or ``modal`` false).
+
+    A magnet is on one span of the window at most, so sin and cos are evaluated once per
+    magnet, at the span it is on: the same expressions as :func:`mode_shape_function` at
+    the same local coordinate (the same numbers), half the transcendental calls of
+    evaluating every window span (two spans)."""
+    u = ca.SX.sym("u", 2)
+    x_mid, s = u[0], u[1]
+    K, nm, L = len(offsets), n_modes, span_length
+    Phi, dPhi = ca.SX.zeros(K, n_window * nm), ca.SX.zeros(K, n_window * nm)
+    if modal:
+        for k, d in enumerate(np.asarray(offsets, float)):
+            x = x_mid + float(d)
+            xi = [x - (s + j) * L for j in range(n_window)]
+            on = [ca.logic_and(_on_span(xi[j], L),
+                               ca.logic_and(s + j >= 0, s + j < n_spans)) for j in range(n_window)]
+            here, anywhere = xi[-1], on[-1]
+            for j in reversed(range(n_window - 1)):     # the span the magnet is on
+                here, anywhere = ca.if_else(on[j], xi[j], here), ca.logic_or(on[j], anywhere)
+            phi, dphi = _shapes(here, anywhere, L, nm)
+            for j in range(n_window):
+                Phi[k, j * nm:(j + 1) * nm] = ca.if_else(on[j], phi, 0).T
+                dPhi[k, j * nm:(j + 1) * nm] = ca.if_else(on[j], dphi, 0).T
+    f = ca.vertcat(ca.vec(Phi), ca.vec(dPhi), ca.SX.zeros(2 * K))
+    return ca.Function("window_shapes", [u], [f], ["u"], ["f"])
 
 
 def _modal_damping(g, modal_mass: float, modal_stiffness: np.ndarray,

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..physics.model import Model
 
-__all__ = ["Route", "free_vibration", "mode_shapes_at"]
+__all__ = ["Route", "free_vibration"]
 
 
 @dataclass(frozen=True)
@@ -63,58 +63,52 @@ class Route:
         ``dPhi`` its slope (1/m); ``r``, ``rdot``: the rail irregularity under each magnet
         (m) and its rate ``v dr/dx`` (m/s). Rigid spans (approach, departure,
         ``guideway.model = 'rigid'``) and magnets off a span get zeros.
+
+        The mode-shape rows come from the compiled
+        :func:`~maglev_ctrl.physics.model.window_shape_function`, :data:`SHAPE_BLOCK` steps
+        a call, written straight into the result (``Function.buffer``); the rail rows from
+        the model's tabulated profile.
         """
         m = self.model
-        g = m.params.guideway
-        L, nm, K, S, T = g.span_length_m, g.modes_per_span, m.layout.n_magnets, n_spans, len(t)
-        x = self.magnet_positions(t)                                     # (K, T)
-        spans = np.broadcast_to(first_span, (T,))[:, None] + np.arange(S)[None, :]   # (T, S)
-        xi = x.T[:, None, :] - spans[:, :, None] * L                      # (T, S, K)
-        flexible = (spans >= 0) & (spans < g.n_spans) & (g.model == "modal")   # (T, S)
-        phi, dphi = mode_shapes_at(m, xi.ravel())                        # (T S K, nm) each
-        a = S * nm * K
-        out = np.empty((T, 2 * a + 2 * K))
-        # (T, S, K, nm) -> (T, S, nm, K): the mode index outside the magnet index in a span
-        for cols, f in ((slice(0, a), phi), (slice(a, 2 * a), dphi)):
-            f = f.reshape(T, S, K, nm) * flexible[:, :, None, None]
-            out[:, cols] = f.transpose(0, 1, 3, 2).reshape(T, a)
-        r, drdx = m.rail_irregularity_fast(x.T)                          # (T, K) each
-        out[:, 2 * a:2 * a + K] = r
-        np.multiply(self.speed_m_s, drdx, out=out[:, 2 * a + K:])
+        K, T = m.layout.n_magnets, len(t)
+        buf, run, nf = m.cached(("window_shapes_buffer", n_spans),
+                                lambda: _window_shapes_buffer(m, n_spans))
+        blocks = -(-T // SHAPE_BLOCK)
+        u = np.zeros((blocks * SHAPE_BLOCK, 2))            # per step [x_mid, s]
+        x_mid = np.add(self.x_mid0, self.speed_m_s * np.asarray(t), out=u[:T, 0])
+        u[:T, 1] = first_span
+        out = np.empty((blocks * SHAPE_BLOCK, nf))
+        for b in range(blocks):
+            sl = slice(b * SHAPE_BLOCK, (b + 1) * SHAPE_BLOCK)
+            buf.set_arg(0, memoryview(u[sl]))
+            buf.set_res(0, memoryview(out[sl]))
+            run()
+            if buf.ret() != 0:
+                raise RuntimeError(f"window_shapes: evaluation failed ({buf.ret()})")
+        out = out[:T]
+        x = x_mid[:, None] + m.offsets[None, :]                          # (T, K)
+        r, drdx = m.rail_irregularity_fast(x)                            # (T, K) each
+        out[:, nf - 2 * K:nf - K] = r
+        np.multiply(self.speed_m_s, drdx, out=out[:, nf - K:])
         return out
 
 
-#: points per call of the compiled, mapped mode shapes (:func:`mode_shapes_at`)
-SHAPE_BLOCK = 4096
+#: steps per call of the compiled, mapped window mode shapes (:meth:`Route.forcing`)
+SHAPE_BLOCK = 128
 
 
-def mode_shapes_at(model: Model, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``model.mode_shapes`` at the local coordinates ``xi`` (1-D, m): ``(phi, dphi_dx)``,
-    each of shape (len(xi), n_modes).
-
-    The model's Function mapped over :data:`SHAPE_BLOCK` points, compiled
-    (:func:`~maglev_ctrl.solvers.codegen.compiled`) and evaluated on numpy memory
-    (``Function.buffer``): the same numbers as calling ``model.mode_shapes`` on the row
-    ``xi``, without CasADi's conversion of large matrices (which cost as much as a step)."""
+def _window_shapes_buffer(model: Model, n_spans: int):
+    """``(buffer, run, rows)`` of the model's :func:`~maglev_ctrl.physics.model.
+    window_shape_function` for a window of ``n_spans`` spans, mapped over
+    :data:`SHAPE_BLOCK` steps and compiled (:func:`~maglev_ctrl.solvers.codegen.compiled`)."""
+    from ..physics.model import window_shape_function
     from .codegen import compiled
 
-    buf, run = model.cached("mode_shapes_block_buffer",
-                            lambda: compiled(model.mode_shapes.map(SHAPE_BLOCK)).buffer())
-    nm = model.mode_shapes.size1_out(0)
-    n = len(xi)
-    blocks = -(-n // SHAPE_BLOCK)
-    pad = np.zeros(blocks * SHAPE_BLOCK)
-    pad[:n] = xi
-    phi, dphi = np.empty((blocks * SHAPE_BLOCK, nm)), np.empty((blocks * SHAPE_BLOCK, nm))
-    for b in range(blocks):
-        sl = slice(b * SHAPE_BLOCK, (b + 1) * SHAPE_BLOCK)
-        buf.set_arg(0, memoryview(pad[sl]))
-        buf.set_res(0, memoryview(phi[sl]))
-        buf.set_res(1, memoryview(dphi[sl]))
-        run()
-        if buf.ret() != 0:
-            raise RuntimeError(f"mode_shapes: evaluation failed ({buf.ret()})")
-    return phi[:n], dphi[:n]
+    g = model.params.guideway
+    fun = window_shape_function(g.span_length_m, g.modes_per_span, model.offsets, n_spans,
+                                g.n_spans, g.model == "modal")
+    buf, run = compiled(fun.map(SHAPE_BLOCK)).buffer()
+    return buf, run, fun.size1_out(0)
 
 
 def free_vibration(q0, v0, tau, m, c, k):

@@ -76,15 +76,15 @@ def _marker(params: prm.Parameters) -> Path:
 
 
 def _build(params: prm.Parameters) -> None:
-    """Build ``params``' model, compile its Newmark step and mode shapes (into the compile
-    cache) and leave its marker there when both are compiled."""
+    """Build ``params``' model, compile its Newmark step and window mode shapes (into the
+    compile cache) and leave its marker there when both are compiled."""
     from ..physics.model import Model
     from ..solvers.newmark import newmark_for
-    from ..solvers.route import mode_shapes_at
+    from ..solvers.route import Route
 
     model = Model(params)
     step = newmark_for(model).step_fast
-    mode_shapes_at(model, np.zeros(1))
+    Route(model, 100.0, 1e-3).forcing(np.zeros(1), 0, model.layout.n_window)
     if step.class_name() == "External":
         _marker(params).touch()
 
