@@ -66,6 +66,7 @@ def step_window(model: Model, nw, route: Route, p, X: np.ndarray, progress):
     window0 = int(route.rear_span(np.array([0.0]))[0])
     segments, released, failure, n = [], [], None, 0
     F, f0 = np.zeros((0, nw.nf)), 0           # forcing rows (step, f) of steps f0, f0 + 1, ..
+    scratch = {}                              # the forcing blocks' memory, reused
     with InterruptWatch(defer=True) as watch, np.errstate(all="ignore"):
         try:
             while n < n_steps and failure is None and watch.signum is None:
@@ -78,7 +79,7 @@ def step_window(model: Model, nw, route: Route, p, X: np.ndarray, progress):
                 m = int(other[0]) if other.size else len(ahead)
                 if n + m > f0 + F.shape[0]:
                     f0, blk = n, slice(n, _forcing_stop(rear, n, m))
-                    F = forcing_vector(route, t[blk], rear[blk], lay.n_window).T
+                    F = forcing_vector(route, t[blk], rear[blk], lay.n_window, scratch).T
                 f, tt = F[n - f0:n - f0 + m].T, t[n:n + m]
                 Xs, diag, out = nw.run_steps(X, f, pv)
                 idx, failure = first_failure(
@@ -126,12 +127,13 @@ def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
     return X
 
 
-def forcing_vector(route: Route, tt: np.ndarray, s, n_window: int) -> np.ndarray:
+def forcing_vector(route: Route, tt: np.ndarray, s, n_window: int,
+                   scratch: dict | None = None) -> np.ndarray:
     """The step's forcing ``f = [vec Phi, vec dPhi, r, rdot]`` (columns: the steps ``tt``)
     for the window starting at span ``s`` (one span, or one per step; :func:`~maglev_ctrl.
     solvers.newmark.model_rhs`): a transposed view of the C-ordered (step, f) array of
-    :meth:`~maglev_ctrl.solvers.route.Route.forcing`."""
-    return route.forcing(tt, s, n_window).T
+    :meth:`~maglev_ctrl.solvers.route.Route.forcing` (``scratch``: its reused memory)."""
+    return route.forcing(tt, s, n_window, scratch).T
 
 
 def _newmark_channels(model: Model, nw) -> tuple[list, list, list]:
@@ -155,22 +157,25 @@ def newmark_histories(model: Model, nw, route: Route, eq, segments, released,
                        failure, record: bool = True) -> dict:
     """The run's global histories (index 0: t = 0) from the stepped chunks, every span's
     modal q, v, a (the window's from the chunks, released spans in closed form); with
-    ``record`` False only the last span's (``girder`` of shape (3, 1, modes, T))."""
+    ``record`` False only what the summary reads: the vehicle's accelerations ``av``, the
+    outputs, the diagnostics and the last span's modes (``girder`` of shape (3, 1, modes,
+    T)); ``qv``, ``vv`` and ``y`` are then None."""
     lay = model.layout
     n2, n1, K, nm = nw.n2, nw.n1, lay.n_magnets, lay.n_modes
     N = model.params.guideway.n_spans
     first = 0 if record else N - 1           # the spans kept: first .. N - 1
     T = sum(seg[2].shape[1] for seg in segments) + 1
     time = np.arange(T) * route.dt
-    Xall = np.zeros((nw.nX, T))
-    Xall[:, 0] = nw.rest_state(eq)
+    keep = slice(0, nw.nX) if record else slice(2 * n2, 2 * n2 + 4)   # the rows of X kept
+    Xall = np.zeros((keep.stop - keep.start, T))
+    Xall[:, 0] = nw.rest_state(eq)[keep]
     diag_all = np.zeros((2, T))
     out_all = np.zeros((4 * K, T))
     out_all[:, 0] = np.concatenate([eq.G, eq.h, eq.V, eq.i])
     qg_all = np.zeros((3, N - first, nm, T))   # q, v, a of the kept spans' modes
     for (n0, s, Xs, diag, out) in segments:
         sl = slice(n0 + 1, n0 + 1 + Xs.shape[1])
-        Xall[:, sl], diag_all[:, sl], out_all[:, sl] = Xs, diag, out
+        Xall[:, sl], diag_all[:, sl], out_all[:, sl] = Xs[keep], diag, out
         for iw in range(lay.n_window):
             j = s + iw
             if first <= j < N:
@@ -189,6 +194,7 @@ def newmark_histories(model: Model, nw, route: Route, eq, segments, released,
             qf, vf, af = free_vibration(qg, vg, tau, model.modal_mass, model.modal_damping,
                                         model.modal_stiffness)
             qg_all[:, j - first, :, k_rel:] = qf.T, vf.T, af.T
-    return dict(time=time, qv=Xall[:4], vv=Xall[n2:n2 + 4], av=Xall[2 * n2:2 * n2 + 4],
-                y=Xall[3 * n2:3 * n2 + n1], girder=qg_all, out=out_all, diag=diag_all,
+    kept = (dict(qv=Xall[:4], vv=Xall[n2:n2 + 4], av=Xall[2 * n2:2 * n2 + 4],
+                 y=Xall[3 * n2:3 * n2 + n1]) if record else dict(qv=None, vv=None, av=Xall, y=None))
+    return dict(time=time, **kept, girder=qg_all, out=out_all, diag=diag_all,
                 error=failure, handover=handover, released_spans={r[0] for r in released})

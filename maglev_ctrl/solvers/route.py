@@ -54,7 +54,8 @@ class Route:
         L = self.model.params.guideway.span_length_m
         return np.floor(self.magnet_positions(t).min(axis=0) / L + 1e-12).astype(int)
 
-    def forcing(self, t: np.ndarray, first_span, n_spans: int) -> np.ndarray:
+    def forcing(self, t: np.ndarray, first_span, n_spans: int, scratch: dict | None = None
+                ) -> np.ndarray:
         """The Newmark step's forcing rows ``f = [vec Phi, vec dPhi, r, rdot]`` of the steps
         at times ``t`` (s), for the window of spans ``first_span + 0..n_spans-1`` (0-based;
         one int, or one per step): shape (len(t), 2 S nm K + 2 K), C-ordered (each step's
@@ -67,17 +68,25 @@ class Route:
         The mode-shape rows come from the compiled
         :func:`~maglev_ctrl.physics.model.window_shape_function`, :data:`SHAPE_BLOCK` steps
         a call, written straight into the result (``Function.buffer``); the rail rows from
-        the model's tabulated profile.
+        the model's tabulated profile. ``scratch``: a dict whose arrays a later call may
+        reuse (the result is then a view of them, valid until that call); a run's blocks
+        reuse one (memory the step has not evicted from the caches; 1.0 -> 0.86 us/step at
+        400 km/h, 0.5 ms).
         """
         m = self.model
         K, T = m.layout.n_magnets, len(t)
         buf, run, nf = m.cached(("window_shapes_buffer", n_spans),
                                 lambda: _window_shapes_buffer(m, n_spans))
         blocks = -(-T // SHAPE_BLOCK)
-        u = np.zeros((blocks * SHAPE_BLOCK, 2))            # per step [x_mid, s]
+        rows = blocks * SHAPE_BLOCK
+        if scratch is None or scratch.get("u", np.empty((0, 2))).shape[0] < rows:
+            u, out = np.zeros((rows, 2)), np.empty((rows, nf))
+            if scratch is not None:
+                scratch.update(u=u, out=out)
+        else:
+            u, out = scratch["u"], scratch["out"]
         x_mid = np.add(self.x_mid0, self.speed_m_s * np.asarray(t), out=u[:T, 0])
         u[:T, 1] = first_span
-        out = np.empty((blocks * SHAPE_BLOCK, nf))
         for b in range(blocks):
             sl = slice(b * SHAPE_BLOCK, (b + 1) * SHAPE_BLOCK)
             buf.set_arg(0, memoryview(u[sl]))
