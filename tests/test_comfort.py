@@ -217,3 +217,16 @@ def test_empty_record_gives_nan():
     assert math.isnan(comfort.iso2631_weighted_rms([], DT))
     assert math.isnan(comfort.sperling_wz(np.array([]), DT))
     assert all(math.isnan(v) for v in comfort.ride_comfort([], DT).values())
+
+
+@pytest.mark.parametrize("n", [6245, 16651, 3569, 1024, 7])
+def test_spectrum_is_numpys_rfft_bit_for_bit(n):
+    """``_harmonics`` (scipy.fft, its plans kept) gives numpy.fft.rfft's numbers exactly,
+    for run-record lengths with a large prime factor (Bluestein) and plain ones."""
+    from maglev_ctrl.physics.comfort import _harmonics
+
+    a = np.random.default_rng(n).standard_normal(n)
+    f, x, c = _harmonics(a, 5e-4)
+    np.testing.assert_array_equal(x, np.fft.rfft(a))
+    np.testing.assert_array_equal(f, np.fft.rfftfreq(n, 5e-4))
+    assert c[0] == 1.0 and c.sum() == n

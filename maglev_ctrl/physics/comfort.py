@@ -37,6 +37,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+import scipy.fft
 
 __all__ = ["F1", "F2", "Q1", "F3", "F4", "Q4", "F5", "Q5", "F6", "Q6",
            "wk_polynomials", "wk_transfer", "wk_weighting", "iso2631_weighted_rms",
@@ -130,9 +131,14 @@ def _validated(acc, dt) -> tuple[np.ndarray, float]:
 
 
 def _harmonics(a: np.ndarray, dt: float):
-    """One-sided DFT: bin frequencies [Hz], spectrum X_k and one-sided multiplicities c_k."""
+    """One-sided DFT: bin frequencies [Hz], spectrum X_k and one-sided multiplicities c_k.
+
+    ``scipy.fft`` rather than ``numpy.fft``: the same pocketfft, the same numbers (bit for
+    bit over 105 lengths tried), but it keeps its plans, and a run's records have lengths
+    like 6245 = 5 x 1249 whose Bluestein plan numpy builds again on every call (0.84 vs
+    0.26 ms at 6245 samples, 3.1 vs 1.3 ms at 16651; six transforms a run)."""
     n = a.size
-    x = np.fft.rfft(a)
+    x = scipy.fft.rfft(a)
     f = np.fft.rfftfreq(n, dt)
     c = np.full(f.size, 2.0)
     c[0] = 1.0
