@@ -61,12 +61,13 @@ def _best(fun, reps=7):
 
 #: where a run's time goes: label -> (owner, attribute) timed inside simulate
 PHASES = {"step (in the run)": (NewmarkIntegrator, "run_steps"),
-          "forcing": (_run, "forcing_vector"), "checks": (_run, "first_failure"),
+          "step inputs": (_run, "forcing_vector"), "checks": (_run, "first_failure"),
           "histories": (_run, "newmark_histories"), "dataset + summary": (_sim, "_assemble"),
           "trim": (_Model, "equilibrium")}
 #: the same split before issue 12's overhead work (700 km/h, 1 ms, best of 15 warm runs,
-#: machine shared), us/step
-BEFORE = {"step (in the run)": 8.2, "forcing": 2.4, "checks": 0.7, "histories": 1.47,
+#: machine shared), us/step; its "step inputs" were the whole forcing, mode shapes included
+#: (now computed inside the step)
+BEFORE = {"step (in the run)": 8.2, "step inputs": 2.4, "checks": 0.7, "histories": 1.47,
           "dataset + summary": 1.17, "trim": 0.52, "rest": 0.4, "all-in": 14.8,
           "step alone": 7.4}
 
@@ -111,10 +112,10 @@ def run_split(model, speed, dt, reps=15) -> dict:
 
 
 def _report_split(model, speed, dt, per_step, step_alone) -> None:
-    """Print :func:`run_split` beside :data:`BEFORE`; ``step_alone()`` runs 1024 steps."""
+    """Print :func:`run_split` beside :data:`BEFORE`; ``step_alone()``: s per step."""
     split = run_split(model, speed, dt)
     # the step alone once more right after (a shared machine's load varies): the faster
-    per_step = min(per_step, _best(step_alone) / 1024)
+    per_step = min(per_step, step_alone())
     print(f"  where a run's time goes (best of 15 warm runs), us/step; before the overhead work "
           f"(700 km/h, 1 ms) beside; step alone {per_step * 1e6:.1f}:")
     for k, v in split.items():
@@ -145,17 +146,40 @@ def run_radau(model, speed_kmh, dt, rtol):
     return dict(wall=wall, a_v_max=av, a_mid=am, nfev=sol.nfev, njev=sol.njev, ok=sol.success)
 
 
-def _report_sweep_runs(model, per_step: float) -> None:
+def _step_alone(model, speed, dt) -> float:
+    """us/step of the compiled step alone (mode shapes inside it) at ``speed`` and ``dt``:
+    1024 steps in one call on the run's own inputs (window at span 1, the rear magnet on
+    it), best of 7."""
+    nw = newmark_for(model)
+    pi = model.run_inputs(speed, aero_on=True, dt=dt)
+    route = Route(model, pi.speed_m_s, pi.dt_s)
+    t = np.arange(1, route.n_steps + 1) * dt
+    tt = t[np.flatnonzero(route.rear_span(t) == 0)[0]:][:1024]
+    u = forcing_vector(route, tt, 0, model.layout.n_window)
+    X0 = nw.rest_state(model.equilibrium(pi))
+    return _best(lambda: nw.run_steps(X0, u, pi.vector())) / len(tt) * 1e6
+
+
+def _report_sweep_runs(model) -> None:
     """All-in cost per step of the runs a study's sweep makes (``record=False``: summary
-    only) at the study's 0.5 ms, beside the full record, over the speed range."""
-    print("  a study's runs at dt 0.5 ms (best of 5 warm runs), all-in us/step and / step alone:")
+    only) at the study's 0.5 ms, beside the full record, over the speed range: against the
+    step alone at the same speed and step, and against the step's own time in those runs."""
+    print("  a study's runs at dt 0.5 ms (best of 9 warm runs), us/step; all-in / step alone "
+          "(same speed and dt) and all-in / the step's time in the run (target 1.3):")
     for v in (150.0, 400.0, 700.0):
-        row = []
+        alone = _step_alone(model, v, 5e-4)
+        row = [f"step alone {alone:5.2f}"]
         for record in (True, False):
-            wall = _best(lambda: simulate(model, v, aero=True, dt=5e-4, record=record), reps=5)
-            steps = simulate(model, v, aero=True, dt=5e-4, record=False).summary.steps
-            row.append(f"{'record' if record else 'summary only'} {wall / steps * 1e6:5.2f} "
-                       f"({wall / steps / per_step:.2f}x)")
+            best = None
+            for _ in range(9):
+                with _timing() as spent:
+                    s = simulate(model, v, aero=True, dt=5e-4, record=record).summary
+                if best is None or s.wall_time_s < best[0]:
+                    best = (s.wall_time_s, spent["step (in the run)"], s.steps)
+            wall, in_run, steps = best
+            all_in = wall / steps * 1e6
+            row.append(f"{'record' if record else 'summary only'} {all_in:5.2f} "
+                       f"({all_in / alone:.2f}x alone, {wall / in_run:.2f}x in-run step)")
         print(f"    {v:5.0f} km/h: " + ", ".join(row))
 
 
@@ -178,24 +202,22 @@ def main():
     steps = warm.steps
     # the pure stepping cost: the accumulated step Function alone, on one core
     pi = model.run_inputs(args.speed, aero_on=True, dt=args.dt)
-    p = pi.vector()
     route = Route(model, pi.speed_m_s, pi.dt_s)
     tt = np.arange(1, 1025) * pi.dt_s + 1.0
-    f = forcing_vector(route, tt, 0, model.layout.n_window)
-    X0 = nw.rest_state(model.equilibrium(pi))
-    per_step = _best(lambda: nw.run_steps(X0, f, p)) / 1024
+    per_step = _step_alone(model, args.speed, args.dt) * 1e-6
     forcing = _best(lambda: forcing_vector(route, tt, 0, model.layout.n_window)) / 1024
     all_in = warm.wall_time_s / steps
     print(f"Newmark at {args.speed:g} km/h, dt {args.dt * 1e3:g} ms: {steps} steps, "
           f"cold {cold.wall_time_s:.3f} s, warm {warm.wall_time_s:.3f} s, Newton iterations "
           f"<= {warm.newton_iterations_max}")
-    print(f"  step Function alone {per_step * 1e6:.1f} us/step (this morning 22.3, target 10); "
-          f"all-in {all_in * 1e6:.1f} us/step (this morning 44.2), all-in / step "
-          f"{all_in / per_step:.2f} (target 1.3)")
-    print(f"  all-in split: step {per_step * 1e6:.1f} + forcing {forcing * 1e6:.1f} + checks, "
-          f"histories, summary {(all_in - per_step - forcing) * 1e6:.1f} us/step")
-    _report_split(model, args.speed, args.dt, per_step, lambda: nw.run_steps(X0, f, p))
-    _report_sweep_runs(model, per_step)
+    print(f"  step Function alone (mode shapes inside it) {per_step * 1e6:.1f} us/step (this "
+          f"morning 22.3, target 10); all-in {all_in * 1e6:.1f} us/step (this morning 44.2), "
+          f"all-in / step {all_in / per_step:.2f} (target 1.3)")
+    print(f"  all-in split: step {per_step * 1e6:.1f} + its inputs {forcing * 1e6:.1f} + "
+          f"checks, histories, summary {(all_in - per_step - forcing) * 1e6:.1f} us/step")
+    _report_split(model, args.speed, args.dt, per_step,
+                  lambda: _step_alone(model, args.speed, args.dt) * 1e-6)
+    _report_sweep_runs(model)
 
     t1 = time.perf_counter()
     # the truth is sampled 4x finer than dt so that its maxima do not miss peaks

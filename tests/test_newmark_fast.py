@@ -32,15 +32,16 @@ def _pair(params, speed, n=400):
     X0[3 * fast.n2:3 * fast.n2 + fast.n1] = eq.y
     t = np.arange(1, route.n_steps + 1) * p.dt_s
     tt = t[route.rear_span(t) == 0][:n]        # the rear magnet on span 1: both spans loaded
-    f = forcing_vector(route, tt, 0, m.layout.n_window)
+    u = forcing_vector(route, tt, 0, m.layout.n_window)      # what the fast step reads
+    f = route.forcing(tt, 0, m.layout.n_window).T            # the forcing it computes from u
     assert np.abs(f[:2 * m.layout.n_magnets * m.layout.n_girder]).max() > 0.5
-    return m, fast, full, X0, f, p.vector()
+    return m, fast, full, X0, (u, f), p.vector()
 
 
 @pytest.mark.parametrize("vmax", [np.inf, 440.0])
 def test_fast_step_equals_full_newton_system(vmax):
     pr = paper().replace(**{"guideway.n_spans": 2, "magnet.voltage_limit_V": vmax})
-    m, fast, full, X0, f, p = _pair(pr, 700.0)
+    m, fast, full, X0, (u, f), p = _pair(pr, 700.0)
     (w, X, ff, pp), res, _, _ = fast._collocation()
     lin = fast.linear_rows((w, X, ff, pp), res)
     K = m.layout.n_magnets
@@ -48,7 +49,7 @@ def test_fast_step_equals_full_newton_system(vmax):
         assert lin == list(range(fast.n2 + K, fast.n2 + fast.n1))
     else:                   # saturation: the integrals and the states feeding V stay in Newton
         assert lin and min(lin) >= fast.n2 + 2 * K and len(lin) < fast.n1 - 2 * K
-    a, b = fast.run_steps(X0, f, p), full.run_steps(X0, f, p)
+    a, b = fast.run_steps(X0, u, p), full.run_steps(X0, f, p)   # mode shapes in the step, or given
     assert np.all(a[1][0] >= 1)                          # Newton worked in every step
     np.testing.assert_array_equal(a[1][0], b[1][0])      # the same iterations
     for u, v in ((a[0], b[0]), (a[2], b[2])):      # states; G, h, V, i: to round-off
@@ -61,9 +62,9 @@ def test_fast_step_equals_full_newton_system(vmax):
 def test_step_function_with_run_constants_equals_core():
     """``step(X, f, p)`` (constants from p inside) equals the core on ``run_constants(p)``."""
     pr = paper().replace(**{"guideway.n_spans": 2})
-    m, fast, _, X0, f, p = _pair(pr, 300.0, n=4)
-    one = [np.asarray(v) for v in fast.step(X0, f[:, 0], p)]
-    core = [np.asarray(v) for v in fast.step_core(X0, f[:, 0], fast.run_constants(p))]
+    m, fast, _, X0, (u, _f), p = _pair(pr, 300.0, n=4)
+    one = [np.asarray(v) for v in fast.step(X0, u[:, 0], p)]
+    core = [np.asarray(v) for v in fast.step_core(X0, u[:, 0], fast.run_constants(p))]
     for u, v in zip(one, core):
         np.testing.assert_array_equal(u, v)
 

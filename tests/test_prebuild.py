@@ -25,7 +25,6 @@ from conftest import SHORT
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import loads
 from maglev_ctrl.solvers import codegen
-from maglev_ctrl.solvers.route import SHAPE_BLOCK
 from maglev_ctrl.solvers.newmark import newmark_for, structural_key
 from maglev_ctrl.studies.paper_sensitivity import VARIANTS
 from maglev_ctrl.studies.prebuild import (
@@ -79,7 +78,6 @@ def test_compile_ahead_fills_the_cache(tmp_path, monkeypatch):
     assert done.stdout.split() == ["0"]                      # the child's exit code
     libs = sorted((tmp_path / "cache").glob("newmark_step_*.so"))
     assert len(libs) == 2
-    assert len(list((tmp_path / "cache").glob(f"map{SHAPE_BLOCK}_window_shapes_*.so"))) == 2
 
     def no_compiler(*args, **kwargs):
         raise AssertionError(f"the compiler ran: {args}")

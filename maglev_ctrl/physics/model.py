@@ -119,13 +119,13 @@ def _shapes(xi, on, span_length: float, n_modes: int):
 
 def window_shape_function(span_length: float, n_modes: int, offsets, n_window: int,
                           n_spans: int, modal: bool) -> ca.Function:
-    """``window_shapes([x_mid; s]) -> f``: the mode-shape rows of the Newmark step's forcing
-    (:func:`~maglev_ctrl.solvers.newmark.model_rhs`) with the frame midpoint at ``x_mid``
-    (m, x = 0 at the left support of span 1) and the window starting at span ``s``
-    (0-based): ``f = [vec Phi, vec dPhi, 0 (2 K rail rows)]``, ``Phi[k, j nm + n - 1]`` =
-    :func:`mode_shape_function`'s ``phi[n]`` of magnet ``k`` (at ``x_mid + offsets[k]``) on
-    window span ``j`` (local coordinate ``x_k - (s + j) L``), zero where the magnet is off
-    that span or the span is rigid (outside ``0 .. n_spans - 1``, or ``modal`` false).
+    """``window_shapes([x_mid; s]) -> [vec Phi; vec dPhi]``: the mode-shape rows of the
+    Newmark step's forcing (:func:`~maglev_ctrl.solvers.newmark.model_rhs`) with the frame
+    midpoint at ``x_mid`` (m, x = 0 at the left support of span 1) and the window starting
+    at span ``s`` (0-based). ``Phi[k, j nm + n - 1]`` = :func:`mode_shape_function`'s
+    ``phi[n]`` of magnet ``k`` (at ``x_mid + offsets[k]``) on window span ``j`` (local
+    coordinate ``x_k - (s + j) L``), zero where the magnet is off that span or the span is
+    rigid (outside ``0 .. n_spans - 1``, or ``modal`` false); ``dPhi`` the slopes, 1/m.
 
     A magnet is on one span of the window at most, so sin and cos are evaluated once per
     magnet, at the span it is on: the same expressions as :func:`mode_shape_function` at
@@ -148,8 +148,8 @@ def window_shape_function(span_length: float, n_modes: int, offsets, n_window: i
             for j in range(n_window):
                 Phi[k, j * nm:(j + 1) * nm] = ca.if_else(on[j], phi, 0).T
                 dPhi[k, j * nm:(j + 1) * nm] = ca.if_else(on[j], dphi, 0).T
-    f = ca.vertcat(ca.vec(Phi), ca.vec(dPhi), ca.SX.zeros(2 * K))
-    return ca.Function("window_shapes", [u], [f], ["u"], ["f"])
+    return ca.Function("window_shapes", [u], [ca.vertcat(ca.vec(Phi), ca.vec(dPhi))],
+                       ["u"], ["shapes"])
 
 
 def _modal_damping(g, modal_mass: float, modal_stiffness: np.ndarray,

@@ -47,19 +47,24 @@ class NewmarkIntegrator:
     the constant diagonal of M. ``scales(p) -> (mech, first)`` make the residual rows
     dimensionless.
 
-    ``step(X, f, p) -> (X1, diag, out)`` with ``X = [q, v, a, y, y']`` at t0;
-    ``diag = [Newton iterations, RMS scaled residual]``; ``out`` is ``rhs``'s third output
-    at the converged t1. Built once; :meth:`accumulated` gives ``mapaccum`` over it.
+    ``step(X, u, p) -> (X1, diag, out)`` with ``X = [q, v, a, y, y']`` at t0 and ``u`` the
+    step's input at t1: ``f`` itself, or with a ``forcing`` Function ``forcing(u) -> f``
+    evaluated inside the step (the model's: the mode shapes from the vehicle's position,
+    :func:`model_forcing`); ``diag = [Newton iterations, RMS scaled residual]``; ``out`` is
+    ``rhs``'s third output at the converged t1. Built once; :meth:`accumulated` gives
+    ``mapaccum`` over it.
     """
 
     def __init__(self, rhs: ca.Function, mass: np.ndarray, scales, beta: float, gamma: float,
-                 max_iter: int, linear_solver: str = "qr"):
+                 max_iter: int, linear_solver: str = "qr", forcing: ca.Function | None = None):
         self.rhs, self.mass, self.scales = rhs, np.asarray(mass, float), scales
+        self.forcing = forcing
         self.linear_solver = linear_solver
         self.beta, self.gamma, self.max_iter = beta, gamma, max_iter
         self.n2 = rhs.size1_in(0)
         self.n1 = rhs.size1_in(2)
         self.nf = rhs.size1_in(3)
+        self.nu = forcing.size1_in(0) if forcing is not None else self.nf     #: step input rows
         self.nout = rhs.size1_out(2)
         self.nX = 3 * self.n2 + 2 * self.n1
         self._accum: dict[int, ca.Function] = {}
@@ -68,7 +73,8 @@ class NewmarkIntegrator:
 
     @classmethod
     def for_model(cls, model: Model) -> "NewmarkIntegrator":
-        """The vehicle + window-girder step of a model (forcing: vec Phi, vec dPhi, r, rdot).
+        """The vehicle + window-girder step of a model (forcing: vec Phi, vec dPhi, r, rdot,
+        from the step's input ``u = [x_mid, s, r, rdot]``, :func:`model_forcing`).
 
         Its Newton iterations solve with the unrolled elimination without pivoting
         (:func:`~maglev_ctrl.solvers.sparse_lu.lu_solve`, linear_solver "lu") when that
@@ -77,7 +83,8 @@ class NewmarkIntegrator:
         otherwise with CasADi's pivoting sparse QR ("qr")."""
         sim = model.params.simulation
         nw = cls(model_rhs(model), model.mass_diagonal(), model.residual_scales,
-                 sim.newmark_beta, sim.newmark_gamma, sim.max_newton_iter)
+                 sim.newmark_beta, sim.newmark_gamma, sim.max_newton_iter,
+                 forcing=model_forcing(model))
         if nw.elimination_growth(model) <= LU_GROWTH_MAX:
             nw.linear_solver = "lu"
         return nw
@@ -281,21 +288,23 @@ class NewmarkIntegrator:
 
     @cached_property
     def step(self) -> ca.Function:
-        """``newmark_step(X, f, p) -> (X1, diag, out)``: :attr:`step_core` with the run's
+        """``newmark_step(X, u, p) -> (X1, diag, out)``: :attr:`step_core` with the run's
         constants computed from ``p``."""
-        Xm, fm = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf)
+        Xm, um = ca.MX.sym("X", self.nX), ca.MX.sym("u", self.nu)
         pm = ca.MX.sym("p", N_INPUTS)
-        outs = self.step_core(Xm, fm, ca.vertcat(pm, self._constants(pm)))
-        return ca.Function("newmark_step", [Xm, fm, pm], outs, ["X", "f", "p"], ["X1", "diag", "out"])
+        outs = self.step_core(Xm, um, ca.vertcat(pm, self._constants(pm)))
+        return ca.Function("newmark_step", [Xm, um, pm], outs, ["X", "u", "p"], ["X1", "diag", "out"])
 
     @cached_property
     def step_core(self) -> ca.Function:
-        """``newmark_step(X, f, p) -> (X1, diag, out)``: predictor, then the Newton
-        iterations unrolled (MX); once converged, the rest are skipped at no cost."""
+        """``newmark_step(X, u, pc) -> (X1, diag, out)``: the forcing from ``u`` (once), the
+        predictor, then the Newton iterations unrolled (MX); once converged, the rest are
+        skipped at no cost."""
         n2, n1 = self.n2, self.n1
         syms, res, rfun, post = self._structure[:4]
         newton = self._newton_iteration(syms, res, rfun)
-        Xm, fm = ca.MX.sym("X", self.nX), ca.MX.sym("f", self.nf)
+        Xm, um = ca.MX.sym("X", self.nX), ca.MX.sym("u", self.nu)
+        fm = self.forcing(um) if self.forcing is not None else um
         pe = ca.MX.sym("pc", N_INPUTS + self._constants.size1_out(0))
         pm, cm = pe[:N_INPUTS], pe[N_INPUTS:]
         wm = ca.vertcat(Xm[2 * n2:3 * n2], Xm[3 * n2 + n1:])      # predictor: a1 = a0, y'1 = y'0
@@ -307,8 +316,8 @@ class NewmarkIntegrator:
             wm, rm, norm, outm = newton(flag, wm, rm, norm, outm, Xm, fm, pm, cm)
             count = count + flag
         X1 = post(wm, Xm, pm)
-        return ca.Function("newmark_step", [Xm, fm, pe], [X1, ca.vertcat(count, norm), outm],
-                           ["X", "f", "pc"], ["X1", "diag", "out"])
+        return ca.Function("newmark_step", [Xm, um, pe], [X1, ca.vertcat(count, norm), outm],
+                           ["X", "u", "pc"], ["X1", "diag", "out"])
 
     @cached_property
     def step_fast(self) -> ca.Function:
@@ -326,7 +335,8 @@ class NewmarkIntegrator:
         return self._accum[n]
 
     def run_steps(self, X0: np.ndarray, f: np.ndarray, p: np.ndarray):
-        """Advance ``f.shape[1]`` steps from ``X0``; calls power-of-two mapaccum chunks.
+        """Advance ``f.shape[1]`` steps from ``X0`` (``f``: the step inputs ``u``, one column
+        per step); calls power-of-two mapaccum chunks.
 
         Returns ``(X history, diag, out)``, one column per step. The chunks read and write
         numpy memory directly (``Function.buffer``): no conversion to and from CasADi
@@ -374,6 +384,22 @@ def model_rhs(model: Model) -> ca.Function:
     r, rdot = f[2 * K * ng:2 * K * ng + K], f[2 * K * ng + K:]
     F, g, G, h, V, i, _ = model.plant(q, v, y, Phi, dPhi, r, rdot, ca.DM.zeros(K), p)
     return ca.Function("vehicle_rhs", [q, v, y, f, p], [F, g, ca.vertcat(G, h, V, i)])
+
+
+def model_forcing(model: Model, n_window: int | None = None) -> ca.Function:
+    """``vehicle_forcing(u) -> f``: the forcing of :func:`model_rhs` from the step's input
+    ``u = [x_mid, s, r (K), rdot (K)]`` (frame midpoint, m; the window's first span, 0-based;
+    the rail irregularity under each magnet, m, and its rate, m/s): the mode shapes of
+    :func:`~maglev_ctrl.physics.model.window_shape_function` (``n_window`` spans, default the
+    layout's), then ``r`` and ``rdot`` as given."""
+    from ..physics.model import window_shape_function
+
+    g, K = model.params.guideway, model.layout.n_magnets
+    S = model.layout.n_window if n_window is None else n_window
+    shapes = window_shape_function(g.span_length_m, g.modes_per_span, model.offsets, S,
+                                   g.n_spans, g.model == "modal")
+    u = ca.SX.sym("u", 2 + 2 * K)
+    return ca.Function("vehicle_forcing", [u], [ca.vertcat(shapes(u[:2]), u[2:])], ["u"], ["f"])
 
 
 #: one integrator per model structure (:func:`structural_key`), shared across models

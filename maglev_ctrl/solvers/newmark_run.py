@@ -3,8 +3,10 @@
 Only the spans under the magnets (``layout.n_window`` of them, moving with the vehicle) are
 integrated with the vehicle by the compiled Newmark step
 (:mod:`~maglev_ctrl.solvers.newmark`). :func:`step_window` calls it on chunks of at most
-:data:`CHUNK_STEPS` steps, with the forcing of :data:`FORCING_STEPS` steps at a time
-(:meth:`~maglev_ctrl.solvers.route.Route.forcing`), checks each chunk
+:data:`CHUNK_STEPS` steps, with the step inputs (the vehicle's position, the window span,
+the rail under the magnets: the step computes its mode shapes from them) of
+:data:`FORCING_STEPS` steps at a time (:meth:`~maglev_ctrl.solvers.route.Route.
+step_inputs`), checks each chunk
 (:func:`~maglev_ctrl.solvers.failure.first_failure`), moves the window where the rear
 magnet reaches the next span and stops at a Ctrl-C (:class:`~maglev_ctrl.solvers.failure.
 InterruptWatch`). :func:`newmark_histories` joins the chunks into the run's histories: a
@@ -30,8 +32,8 @@ __all__ = ["run_newmark", "step_window", "newmark_histories", "forcing_vector",
 #: steps per call of the compiled Newmark step (checks, progress and a Ctrl-C act between
 #: calls; 1024 steps take about 20-40 ms, and the step time does not depend on it)
 CHUNK_STEPS = 1024
-#: steps whose forcing (mode shapes at the magnets, rail profile) is computed in one call at
-#: most (whole chunks): a call costs about 100 steps' forcing, and larger blocks than this
+#: steps whose inputs (position, window span, rail profile) are computed in one call at
+#: most (whole chunks): a call costs about 100 steps' inputs, and larger blocks than this
 #: leave the caches (1.6 us/step at 1024 steps, 2.4 at 2048 or more, 300 km/h)
 FORCING_STEPS = CHUNK_STEPS
 
@@ -54,7 +56,7 @@ def step_window(model: Model, nw, route: Route, p, X: np.ndarray, progress):
     interrupt: ``(segments, released, error)``. ``segments``: (first step, first window
     span, X history, diag, out) per chunk; ``released``: (span, time, q, v) of each span the
     rear magnet has left. A chunk ends where the window shifts (or after
-    :data:`CHUNK_STEPS`); the forcing is computed for :data:`FORCING_STEPS` steps at a time
+    :data:`CHUNK_STEPS`); the inputs are computed for :data:`FORCING_STEPS` steps at a time
     (several chunks, each step with its own window)."""
     lay = model.layout
     K = lay.n_magnets
@@ -65,8 +67,8 @@ def step_window(model: Model, nw, route: Route, p, X: np.ndarray, progress):
     pv = p.vector()
     window0 = int(route.rear_span(np.array([0.0]))[0])
     segments, released, failure, n = [], [], None, 0
-    F, f0 = np.zeros((0, nw.nf)), 0           # forcing rows (step, f) of steps f0, f0 + 1, ..
-    scratch = {}                              # the forcing blocks' memory, reused
+    F, f0 = np.zeros((0, nw.nu)), 0           # step inputs (step, u) of steps f0, f0 + 1, ..
+    scratch = {}                              # the input blocks' memory, reused
     with InterruptWatch(defer=True) as watch, np.errstate(all="ignore"):
         try:
             while n < n_steps and failure is None and watch.signum is None:
@@ -129,21 +131,24 @@ def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
 
 def forcing_vector(route: Route, tt: np.ndarray, s, n_window: int,
                    scratch: dict | None = None) -> np.ndarray:
-    """The step's forcing ``f = [vec Phi, vec dPhi, r, rdot]`` (columns: the steps ``tt``)
-    for the window starting at span ``s`` (one span, or one per step; :func:`~maglev_ctrl.
-    solvers.newmark.model_rhs`): a transposed view of the C-ordered (step, f) array of
-    :meth:`~maglev_ctrl.solvers.route.Route.forcing` (``scratch``: its reused memory)."""
-    return route.forcing(tt, s, n_window, scratch).T
+    """The step's inputs ``u = [x_mid, s, r, rdot]`` (columns: the steps ``tt``) for the
+    window starting at span ``s`` (one span, or one per step), from which the step computes
+    its forcing (:func:`~maglev_ctrl.solvers.newmark.model_forcing`; ``n_window`` spans, the
+    layout's): a transposed view of the C-ordered (step, u) array of
+    :meth:`~maglev_ctrl.solvers.route.Route.step_inputs` (``scratch``: its reused memory)."""
+    if n_window != route.model.layout.n_window:
+        raise ValueError(f"n_window = {n_window}: the step's window has "
+                         f"{route.model.layout.n_window} spans")
+    return route.step_inputs(tt, s, scratch).T
 
 
 def _newmark_channels(model: Model, nw) -> tuple[list, list, list]:
-    """Names of the rows of the forcing ``f``, the state ``X = [q, v, a, y, y']`` and the
-    outputs ``[G, h, V, i]`` (what a NumericalError names)."""
+    """Names of the rows of the step's inputs ``u``, the state ``X = [q, v, a, y, y']`` and
+    the outputs ``[G, h, V, i]`` (what a NumericalError names)."""
     lay = model.layout
-    K, ng = lay.n_magnets, lay.n_girder
+    K = lay.n_magnets
     mag = range(1, K + 1)
-    forcing = ([f"Phi_{k}_w{j}" for j in range(1, ng + 1) for k in mag]
-               + [f"dPhi_{k}_w{j}" for j in range(1, ng + 1) for k in mag]
+    forcing = (["x_mid (frame midpoint)", "s (window's first span)"]
                + [f"r_{k} (rail irregularity)" for k in mag]
                + [f"rdot_{k} (rail irregularity rate)" for k in mag])
     q, y = lay.second_order_names(), lay.first_order_names()

@@ -54,68 +54,74 @@ class Route:
         L = self.model.params.guideway.span_length_m
         return np.floor(self.magnet_positions(t).min(axis=0) / L + 1e-12).astype(int)
 
-    def forcing(self, t: np.ndarray, first_span, n_spans: int, scratch: dict | None = None
-                ) -> np.ndarray:
-        """The Newmark step's forcing rows ``f = [vec Phi, vec dPhi, r, rdot]`` of the steps
-        at times ``t`` (s), for the window of spans ``first_span + 0..n_spans-1`` (0-based;
-        one int, or one per step): shape (len(t), 2 S nm K + 2 K), C-ordered (each step's
-        row contiguous). ``Phi[k, j]``: mode shape ``j`` of the window (span ``j // nm``, mode
-        ``j % nm + 1``) at magnet ``k``, stored with the magnet fastest (``f[j K + k]``);
-        ``dPhi`` its slope (1/m); ``r``, ``rdot``: the rail irregularity under each magnet
-        (m) and its rate ``v dr/dx`` (m/s). Rigid spans (approach, departure,
-        ``guideway.model = 'rigid'``) and magnets off a span get zeros.
-
-        The mode-shape rows come from the compiled
-        :func:`~maglev_ctrl.physics.model.window_shape_function`, :data:`SHAPE_BLOCK` steps
-        a call, written straight into the result (``Function.buffer``); the rail rows from
-        the model's tabulated profile. ``scratch``: a dict whose arrays a later call may
-        reuse (the result is then a view of them, valid until that call); a run's blocks
-        reuse one (memory the step has not evicted from the caches; 1.0 -> 0.86 us/step at
-        400 km/h, 0.5 ms).
-        """
+    def step_inputs(self, t: np.ndarray, first_span, scratch: dict | None = None
+                    ) -> np.ndarray:
+        """The Newmark step's input rows ``u = [x_mid, s, r, rdot]`` of the steps at times
+        ``t`` (s), shape (len(t), 2 + 2 K), C-ordered: the frame midpoint (m), the window's
+        first span (0-based; one int, or one per step), the rail irregularity under each
+        magnet (m, the model's tabulated profile) and its rate ``v dr/dx`` (m/s). The step
+        computes its mode shapes from them (:func:`~maglev_ctrl.solvers.newmark.
+        model_forcing`; :meth:`forcing` gives the whole forcing). ``scratch``: a dict whose
+        array a later call reuses (the result is then a view of it, valid until that call);
+        a run's blocks share one."""
         m = self.model
         K, T = m.layout.n_magnets, len(t)
-        buf, run, nf = m.cached(("window_shapes_buffer", n_spans),
-                                lambda: _window_shapes_buffer(m, n_spans))
-        blocks = -(-T // SHAPE_BLOCK)
-        rows = blocks * SHAPE_BLOCK
-        if scratch is None or scratch.get("u", np.empty((0, 2))).shape[0] < rows:
-            u, out = np.zeros((rows, 2)), np.empty((rows, nf))
+        if scratch is None or scratch.get("u", np.empty((0, 0))).shape[0] < T:
+            u = np.empty((T, 2 + 2 * K))
             if scratch is not None:
-                scratch.update(u=u, out=out)
+                scratch["u"] = u
         else:
-            u, out = scratch["u"], scratch["out"]
-        x_mid = np.add(self.x_mid0, self.speed_m_s * np.asarray(t), out=u[:T, 0])
-        u[:T, 1] = first_span
+            u = scratch["u"]
+        u = u[:T]
+        x_mid = np.add(self.x_mid0, self.speed_m_s * np.asarray(t), out=u[:, 0])
+        u[:, 1] = first_span
+        r, drdx = m.rail_irregularity_fast(x_mid[:, None] + m.offsets[None, :])   # (T, K)
+        u[:, 2:2 + K] = r
+        np.multiply(self.speed_m_s, drdx, out=u[:, 2 + K:])
+        return u
+
+    def forcing(self, t: np.ndarray, first_span, n_spans: int) -> np.ndarray:
+        """The forcing rows ``f = [vec Phi, vec dPhi, r, rdot]`` of :func:`~maglev_ctrl.
+        solvers.newmark.model_rhs` at times ``t`` (s), for the window of spans ``first_span
+        + 0..n_spans-1`` (0-based; one int, or one per step): shape (len(t), 2 S nm K + 2 K),
+        C-ordered. ``Phi[k, j]``: mode shape ``j`` of the window (span ``j // nm``, mode
+        ``j % nm + 1``) at magnet ``k``, stored with the magnet fastest (``f[j K + k]``);
+        ``dPhi`` its slope (1/m); ``r``, ``rdot`` as in :meth:`step_inputs`. Rigid spans
+        (approach, departure, ``guideway.model = 'rigid'``) and magnets off a span get
+        zeros. What the Newmark step computes inside from :meth:`step_inputs`, by the same
+        compiled :func:`~maglev_ctrl.solvers.newmark.model_forcing`, :data:`SHAPE_BLOCK`
+        steps a call.
+        """
+        u = self.step_inputs(t, first_span)
+        buf, run, nf = self.model.cached(("forcing_buffer", n_spans),
+                                         lambda: _forcing_buffer(self.model, n_spans))
+        T = len(t)
+        blocks = -(-T // SHAPE_BLOCK)
+        padded = np.zeros((blocks * SHAPE_BLOCK, u.shape[1]))
+        padded[:T] = u
+        out = np.empty((blocks * SHAPE_BLOCK, nf))
         for b in range(blocks):
             sl = slice(b * SHAPE_BLOCK, (b + 1) * SHAPE_BLOCK)
-            buf.set_arg(0, memoryview(u[sl]))
+            buf.set_arg(0, memoryview(padded[sl]))
             buf.set_res(0, memoryview(out[sl]))
             run()
             if buf.ret() != 0:
-                raise RuntimeError(f"window_shapes: evaluation failed ({buf.ret()})")
-        out = out[:T]
-        x = x_mid[:, None] + m.offsets[None, :]                          # (T, K)
-        r, drdx = m.rail_irregularity_fast(x)                            # (T, K) each
-        out[:, nf - 2 * K:nf - K] = r
-        np.multiply(self.speed_m_s, drdx, out=out[:, nf - K:])
-        return out
+                raise RuntimeError(f"vehicle_forcing: evaluation failed ({buf.ret()})")
+        return out[:T]
 
 
-#: steps per call of the compiled, mapped window mode shapes (:meth:`Route.forcing`)
+#: steps per call of the compiled, mapped forcing (:meth:`Route.forcing`)
 SHAPE_BLOCK = 128
 
 
-def _window_shapes_buffer(model: Model, n_spans: int):
-    """``(buffer, run, rows)`` of the model's :func:`~maglev_ctrl.physics.model.
-    window_shape_function` for a window of ``n_spans`` spans, mapped over
-    :data:`SHAPE_BLOCK` steps and compiled (:func:`~maglev_ctrl.solvers.codegen.compiled`)."""
-    from ..physics.model import window_shape_function
+def _forcing_buffer(model: Model, n_spans: int):
+    """``(buffer, run, rows)`` of the model's :func:`~maglev_ctrl.solvers.newmark.
+    model_forcing` for a window of ``n_spans`` spans, mapped over :data:`SHAPE_BLOCK` steps
+    and compiled (:func:`~maglev_ctrl.solvers.codegen.compiled`)."""
     from .codegen import compiled
+    from .newmark import model_forcing
 
-    g = model.params.guideway
-    fun = window_shape_function(g.span_length_m, g.modes_per_span, model.offsets, n_spans,
-                                g.n_spans, g.model == "modal")
+    fun = model_forcing(model, n_spans)
     buf, run = compiled(fun.map(SHAPE_BLOCK)).buffer()
     return buf, run, fun.size1_out(0)
 

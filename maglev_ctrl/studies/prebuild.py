@@ -20,7 +20,6 @@ import math
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from ..physics import parameters as prm
 
@@ -76,15 +75,13 @@ def _marker(params: prm.Parameters) -> Path:
 
 
 def _build(params: prm.Parameters) -> None:
-    """Build ``params``' model, compile its Newmark step and window mode shapes (into the
-    compile cache) and leave its marker there when both are compiled."""
+    """Build ``params``' model, compile its Newmark step (mode shapes included, into the
+    compile cache) and leave its marker there when it is compiled."""
     from ..physics.model import Model
     from ..solvers.newmark import newmark_for
-    from ..solvers.route import Route
 
     model = Model(params)
     step = newmark_for(model).step_fast
-    Route(model, 100.0, 1e-3).forcing(np.zeros(1), 0, model.layout.n_window)
     if step.class_name() == "External":
         _marker(params).touch()
 
