@@ -114,15 +114,17 @@ def signal_after_first_chunk(monkeypatch):
 
 @pytest.mark.parametrize("integrator", ["newmark", "idas"])
 def test_a_signal_during_stepping_raises_run_interrupted_with_the_partial_run(
-        signal_after_first_chunk, integrator):
+        signal_after_first_chunk, integrator, request):
     """Newmark finishes the chunk it is in (the signal is deferred), IDAS stops at once:
     either way RunInterrupted carries the run up to the first chunk, finite, marked as
     interrupted; the SIGINT handler is the default one again afterwards."""
     seen, _ = signal_after_first_chunk
-    # what this test needs of the process (it failed once in a long run for a reason not
-    # found): the default SIGINT handler, SIGINT not blocked in this thread
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, \
-        signal.getsignal(signal.SIGINT)
+    # what this test needs of the process: Python's default SIGINT handler, SIGINT not
+    # blocked. pytest started in the background by a non-interactive shell (`cmd &`,
+    # nohup) inherits SIGINT ignored, and a run then rightly leaves it ignored (the test
+    # failed so, twice): give this test the handler an interactive Python has
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))
     assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, []), "SIGINT blocked"
     model = Model(paper().replace(**{"guideway.n_spans": 2}))
     with pytest.raises(RunInterrupted) as info:
