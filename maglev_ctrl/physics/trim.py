@@ -10,7 +10,9 @@ rootfinder, built once per model) solves it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+from collections import OrderedDict
+from dataclasses import dataclass, fields, replace
 
 import casadi as ca
 import numpy as np
@@ -98,11 +100,52 @@ def trim(model, p: RunInputs, Phi: np.ndarray | None = None, integral: bool | No
     frame is then placed at u_b = theta_b = 0 by convention. The message says which
     condition failed (forces, flux rates, gaps, flux error, non-finite loads); what CasADi
     prints while solving (NaN warnings) is quoted in it, not shown.
+
+    Kept per process (the last :data:`TRIMS_KEPT`), keyed by what it depends on: models
+    that differ only in the irregularity (a sweep's seeds) share it; each call returns its
+    own copy of the arrays.
     """
     lay = model.layout
-    K, n2, nd = lay.n_magnets, lay.n_second, lay.n_deriv
+    K = lay.n_magnets
     Phi = np.zeros((K, lay.n_girder)) if Phi is None else np.asarray(Phi, float)
     integral = bool(p.ki > 0) if integral is None else integral
+    key = (_plant_key(model), p.vector().tobytes(), integral, Phi.shape, Phi.tobytes())
+    if key in _trims:
+        _trims.move_to_end(key)
+    else:
+        _trims[key] = _solve(model, p, Phi, integral)
+        while len(_trims) > TRIMS_KEPT:
+            _trims.popitem(last=False)
+    found = _trims[key]
+    return replace(found, **{f.name: getattr(found, f.name).copy() for f in fields(found)})
+
+
+#: trims kept per process (:func:`trim`): every (speed, aero, gains) of a sweep's structure
+TRIMS_KEPT = 512
+_trims: OrderedDict = OrderedDict()
+
+
+def _plant_key(model) -> str:
+    """What the equilibrium depends on besides the run's inputs ``p``: the model's
+    parameters but the irregularity (which the trim does not see: the rail is level) and
+    the aerodynamic table's contents (read when the model was built)."""
+    def build():
+        from .parameters import Irregularity, dumps
+
+        t = model.table
+        text = dumps(model.params.replace(irregularity=Irregularity()))
+        digest = hashlib.sha256(text.encode())
+        for a in (t.alpha_deg, t.c_y, t.c_m):
+            digest.update(np.ascontiguousarray(a, float).tobytes())
+        return digest.hexdigest()
+
+    return model.cached("trim_plant_key", build)
+
+
+def _solve(model, p: RunInputs, Phi: np.ndarray, integral: bool) -> Trim:
+    """:func:`trim` without the cache."""
+    lay = model.layout
+    K, n2, nd = lay.n_magnets, lay.n_second, lay.n_deriv
     fix_frame = integral and p.gap_gain == 0.0
     with np.errstate(all="ignore"):     # an overflowing table is named below, not warned
         solver, rf = _solver(model, integral, fix_frame)
