@@ -26,6 +26,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from maglev_ctrl import Model, paper, simulate
+from maglev_ctrl.physics import trim as _trim
 from maglev_ctrl.physics.model import Model as _Model
 from maglev_ctrl.solvers import newmark_run as _run
 from maglev_ctrl.solvers import simulate as _sim
@@ -157,13 +158,15 @@ def _step_alone(model, speed, dt) -> float:
     tt = t[np.flatnonzero(route.rear_span(t) == 0)[0]:][:1024]
     u = forcing_vector(route, tt, 0, model.layout.n_window)
     X0 = nw.rest_state(model.equilibrium(pi))
-    return _best(lambda: nw.run_steps(X0, u, pi.vector())) / len(tt) * 1e6
+    return _best(lambda: nw.run_steps(X0, u, pi.vector()), reps=15) / len(tt) * 1e6
 
 
 def _report_sweep_runs(model) -> None:
     """All-in cost per step of the runs a study's sweep makes (``record=False``: summary
     only) at the study's 0.5 ms, beside the full record, over the speed range: against the
-    step alone at the same speed and step, and against the step's own time in those runs."""
+    step alone at the same speed and step, and against the step's own time in those runs.
+    Repeated runs find their trim kept (as a sweep's seeds after the first); "trim solved"
+    is the first seed's run."""
     print("  a study's runs at dt 0.5 ms (best of 9 warm runs), us/step; all-in / step alone "
           "(same speed and dt) and all-in / the step's time in the run (target 1.3):")
     for v in (150.0, 400.0, 700.0):
@@ -180,6 +183,14 @@ def _report_sweep_runs(model) -> None:
             all_in = wall / steps * 1e6
             row.append(f"{'record' if record else 'summary only'} {all_in:5.2f} "
                        f"({all_in / alone:.2f}x alone, {wall / in_run:.2f}x in-run step)")
+        # a new seed's first run of a (speed, aero): its trim solved, not found kept
+        walls = []
+        for _ in range(9):
+            _trim._trims.clear()
+            walls.append(simulate(model, v, aero=True, dt=5e-4, record=False).summary)
+        first = min(walls, key=lambda s: s.wall_time_s)
+        row.append(f"trim solved {first.wall_time_s / first.steps * 1e6:5.2f} "
+                   f"({first.wall_time_s / first.steps * 1e6 / alone:.2f}x)")
         print(f"    {v:5.0f} km/h: " + ", ".join(row))
 
 
