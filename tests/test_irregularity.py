@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from scipy import integrate, signal
 
-from maglev_ctrl.physics.irregularity import (Components, HermiteProfile, evaluate, profile_function,
-                                      psd, sample)
+from maglev_ctrl.physics.irregularity import (GRID_BLOCK, Components, HermiteProfile, evaluate,
+                                              on_grid, profile_function, psd, sample)
 from maglev_ctrl.physics.parameters import Irregularity, paper
 
 IR = paper().irregularity          # A_v 1.5e-7, Or 2.06e-6, Oc 0.825, 1-80 m, 400 components
@@ -229,6 +229,42 @@ def test_hermite_profile_matches_the_function():
     np.testing.assert_array_equal(dg.ravel(), hp.drdx[:50])
 
 
+# ---- the profile on a uniform grid ---------------------------------------------------------------
+
+@pytest.mark.parametrize("taper_m, x0, n", [(IR.taper_m, -10.0, 20_001),
+                                            (0.0, -10.0, 3 * GRID_BLOCK), (IR.taper_m, 20.0, 17)])
+def test_on_grid_equals_the_function_to_round_off(taper_m, x0, n):
+    """on_grid (per-block and per-offset complex exponentials) gives the Function's r and
+    dr/dx on the grid to a few 1e-15 of the amplitudes' sums, the ramp and the step of a
+    zero taper included (the grid starts before x_start), for whole and partial blocks."""
+    ir = _ir(taper_m=taper_m)
+    x_start, h = 3.3, 0.02
+    fun = profile_function(ir, x_start)
+    c = sample(ir)
+    r, d = on_grid(ir, x_start, x0, h, n)
+    x = x0 + h * np.arange(n)
+    r0, d0 = evaluate(fun, x)
+    assert r.shape == d.shape == (n,)
+    assert np.max(np.abs(r - r0)) <= 2e-14 * np.sum(c.amplitude)
+    assert np.max(np.abs(d - d0)) <= 5e-14 * np.sum(c.amplitude * c.omega)
+    assert np.all(r[x <= x_start] == 0.0) and np.all(d[x <= x_start] == 0.0)
+    assert np.max(np.abs(r)) > 0.1 * np.sqrt(np.sum(c.amplitude ** 2))
+    r_only, none = on_grid(ir, x_start, x0, h, n, slope=False)
+    assert none is None
+    np.testing.assert_array_equal(r_only, r)
+
+
+def test_hermite_table_from_the_grid_equals_the_one_from_the_function():
+    fun = profile_function(IR, 0.0)
+    c = sample(IR)
+    a = HermiteProfile(fun, -30.0, 330.0, IR.wavelength_min_m / 50)
+    b = HermiteProfile(fun, -30.0, 330.0, IR.wavelength_min_m / 50,
+                       lambda x0, h, n: on_grid(IR, 0.0, x0, h, n))
+    np.testing.assert_array_equal(a.x, b.x)
+    assert np.max(np.abs(a.r - b.r)) <= 2e-14 * np.sum(c.amplitude)
+    assert np.max(np.abs(a.drdx - b.drdx)) <= 5e-14 * np.sum(c.amplitude * c.omega)
+
+
 # ---- disabled -------------------------------------------------------------------------------------
 
 def test_disabled_irregularity_is_zero():
@@ -240,3 +276,5 @@ def test_disabled_irregularity_is_zero():
     assert np.all(r == 0.0) and np.all(d == 0.0)
     hr, hd = HermiteProfile(fun, -100.0, 500.0, spacing=ir.wavelength_min_m / 50)(x)
     assert np.all(hr == 0.0) and np.all(hd == 0.0)
+    gr, gd = on_grid(ir, 0.0, -100.0, 0.6, 1001)
+    assert np.all(gr == 0.0) and np.all(gd == 0.0)

@@ -16,6 +16,7 @@ import pytest
 from conftest import SHORT, cli_main, one_line_error, open_nc, run_cli, write
 
 from maglev_ctrl.errors import ContactError, EquilibriumError, NumericalError
+from maglev_ctrl.physics.irregularity import evaluate
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import paper
 from maglev_ctrl.solvers.failure import first_failure
@@ -35,10 +36,18 @@ def _profile_nan_beyond(x_bad: float):
     return property(build)
 
 
+def _poison(monkeypatch, x_bad: float) -> None:
+    """Every Model built from here on has the NaN-beyond-``x_bad`` rail profile, as its
+    Function and on its tabulation grid."""
+    monkeypatch.setattr(Model, "rail_irregularity", _profile_nan_beyond(x_bad))
+    monkeypatch.setattr(Model, "rail_irregularity_grid", property(
+        lambda self: lambda x0, h, n: evaluate(self.rail_irregularity, x0 + h * np.arange(n))))
+
+
 @pytest.fixture
 def poisoned(monkeypatch):
     """Every Model built in the test has the NaN-beyond-10-m rail profile."""
-    monkeypatch.setattr(Model, "rail_irregularity", _profile_nan_beyond(X_BAD))
+    _poison(monkeypatch, X_BAD)
 
 
 def _short():
@@ -128,7 +137,7 @@ def test_a_run_that_stopped_has_no_departure_maximum(monkeypatch, x_bad, reached
     """Stopped before span 2 or on it: the departure girder's maximum over the crossing is
     not known (NaN, the reason says which case, with the partial maximum when on it), the
     comfort figures None, the other figures finite, JSON null."""
-    monkeypatch.setattr(Model, "rail_irregularity", _profile_nan_beyond(x_bad))
+    _poison(monkeypatch, x_bad)
     run = simulate(Model(_short()), SPEED)
     s = run.summary
     assert s.status == "NumericalError" and not s.completed and s.stopped == "non-finite"

@@ -26,8 +26,8 @@ import numpy as np
 
 from .parameters import Irregularity
 
-__all__ = ["psd", "Components", "sample", "profile_function", "evaluate", "HermiteProfile",
-           "tabulated"]
+__all__ = ["psd", "Components", "sample", "profile_function", "on_grid", "evaluate",
+           "HermiteProfile", "tabulated"]
 
 
 def psd(omega, ir: Irregularity):
@@ -72,13 +72,61 @@ def profile_function(ir: Irregularity, x_start: float) -> ca.Function:
     c = sample(ir)
     om = ca.DM(c.omega)
     raw = ca.dot(ca.DM(c.amplitude), ca.cos(om * x + ca.DM(c.phase)))
+    r = _taper(x, ir, x_start) * raw
+    return ca.Function("rail_irregularity", [x], [r, ca.jacobian(r, x)], ["x"], ["r", "drdx"])
+
+
+def _taper(x, ir: Irregularity, x_start: float):
+    """The ramp w(x) of the module docstring (SX): a C1 smoothstep over ``taper_m`` from
+    ``x_start``, or a step there for ``taper_m = 0``."""
     if ir.taper_m > 0:
         s = ca.fmin(ca.fmax((x - x_start) / ir.taper_m, 0.0), 1.0)
-        w = s * s * (3.0 - 2.0 * s)  # C1 smoothstep
-    else:
-        w = ca.if_else(x >= x_start, 1.0, 0.0)
-    r = w * raw
-    return ca.Function("rail_irregularity", [x], [r, ca.jacobian(r, x)], ["x"], ["r", "drdx"])
+        return s * s * (3.0 - 2.0 * s)  # C1 smoothstep
+    return ca.if_else(x >= x_start, 1.0, 0.0)
+
+
+#: points per block of :func:`on_grid` (one complex exponential table of this many rows)
+GRID_BLOCK = 256
+
+
+def on_grid(ir: Irregularity, x_start: float, x0: float, h: float, n: int,
+            slope: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`profile_function`'s ``(r, dr/dx)`` at the uniform grid ``x0 + h * arange(n)``
+    (m), ``dr/dx`` None without ``slope``: the same sum of cosines, in a tenth of the time.
+
+    On a uniform grid each component's phase at point ``b B + m`` of block ``b`` is its
+    phase at the block's first point plus ``omega m h``: ``exp(i(omega x + phi))`` is the
+    product of a per-block and a per-offset factor, each a direct complex exponential
+    (nothing accumulates along the grid), and the profile is the real part of their sum
+    weighted by the amplitudes (``-omega`` times the imaginary part for the slope), summed
+    component after component in a fixed order (no BLAS, the same numbers in every process).
+    Equal to :func:`evaluate` of the Function to round-off (a few 1e-15 of the amplitudes'
+    sum; ``tests/test_irregularity.py``); the ramp is the Function's own (:func:`_taper`).
+    """
+    x = x0 + h * np.arange(n)
+    if not ir.enabled:
+        return np.zeros(n), (np.zeros(n) if slope else None)
+    c = sample(ir)
+    B = min(GRID_BLOCK, n)
+    nb = -(-n // B)
+    starts = x[::B]                                                  # (nb,) block starts
+    offset = np.exp(1j * np.outer(np.arange(B) * h, c.omega))        # (B, components)
+    block = np.exp(1j * (np.outer(c.omega, starts) + c.phase[:, None]))   # (components, nb)
+    raw, draw = np.zeros((B, nb)), (np.zeros((B, nb)) if slope else None)
+    for k in range(len(c.omega)):
+        t = offset[:, k, None] * block[k]
+        raw += c.amplitude[k] * t.real
+        if slope:
+            draw -= (c.amplitude[k] * c.omega[k]) * t.imag
+    raw = raw.T.ravel()[:n]
+    xs = ca.SX.sym("x")
+    w = _taper(xs, ir, x_start)
+    w, dw = (np.asarray(a).ravel() for a in
+             ca.Function("taper", [xs], [w, ca.jacobian(w, xs)])(x[None, :]))
+    if not slope:
+        return w * raw, None
+    draw = draw.T.ravel()[:n]
+    return w * raw, dw * raw + w * draw
 
 
 def evaluate(fun: ca.Function, x, slope: bool = True):
@@ -99,23 +147,23 @@ _tables: "OrderedDict[tuple, HermiteProfile]" = OrderedDict()
 TABLES_KEPT = 64
 
 
-def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float,
+def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float, grid=None,
               table: "HermiteProfile | None" = None) -> "HermiteProfile":
     """:class:`HermiteProfile` of ``fun`` on ``[x_lo, x_hi]``, computed once per process for
     the same profile and grid (keyed by a hash of the serialised Function, so any change of
     the profile is a new table). Models that differ in anything but the rail (aerodynamic
     tables, modes, gains, the re-checks of a study) share their seed's table, and worker
-    processes forked after a table was made inherit it: a new seed costs 0.4 s of
-    tabulation for the preset, ten crossings at 700 km/h. ``table``: a ``HermiteProfile(fun,
-    x_lo, x_hi, spacing)`` made elsewhere (another process: the same numbers), kept as this
-    profile's table."""
+    processes forked after a table was made inherit it: a new seed costs 0.06-0.1 s of
+    tabulation for the preset (:func:`on_grid`), two crossings at 700 km/h. ``table``: a ``HermiteProfile(fun,
+    x_lo, x_hi, spacing, grid)`` made elsewhere (another process: the same numbers), kept as
+    this profile's table; ``grid``: :class:`HermiteProfile`'s."""
     key = (hashlib.sha1(fun.serialize().encode()).hexdigest(), float(x_lo), float(x_hi),
            float(spacing))
     if key in _tables:
         _tables.move_to_end(key)
         return _tables[key]
     table = _tables[key] = (table if table is not None
-                            else HermiteProfile(fun, x_lo, x_hi, spacing))
+                            else HermiteProfile(fun, x_lo, x_hi, spacing, grid))
     while len(_tables) > TABLES_KEPT:
         _tables.popitem(last=False)
     return table
@@ -128,14 +176,17 @@ class HermiteProfile:
     ``spacing`` (the model uses 1/50 of the shortest wavelength) over ``[x_lo, x_hi]``; between
     grid points the cubic Hermite interpolant is exact to about (k h)^4 / 384 of the
     amplitude (6.5e-7 for 50 points per wavelength), its slope to about (k h)^3 / 72.
-    Outside the grid the end values are held.
+    Outside the grid the end values are held. ``grid``: the profile on the grid,
+    ``grid(x0, h, n) -> (r, dr/dx)`` (:func:`on_grid` of the same profile, the model's),
+    instead of evaluating ``fun`` point by point.
     """
 
-    def __init__(self, fun: ca.Function, x_lo: float, x_hi: float, spacing: float):
+    def __init__(self, fun: ca.Function, x_lo: float, x_hi: float, spacing: float, grid=None):
         n = int(math.ceil((x_hi - x_lo) / spacing)) + 1
         self.x0, self.h = x_lo, (x_hi - x_lo) / (n - 1)
         self.x = x_lo + self.h * np.arange(n)
-        self.r, self.drdx = evaluate(fun, self.x)
+        self.r, self.drdx = (evaluate(fun, self.x) if grid is None
+                             else grid(self.x0, self.h, n))
 
     def __call__(self, x) -> tuple[np.ndarray, np.ndarray]:
         """(r, dr/dx) at ``x`` (any shape), m and m/m."""

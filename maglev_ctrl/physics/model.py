@@ -31,7 +31,7 @@ them are functions of time only; integrators pass them in (``Phi``, ``dPhi``, ``
 from __future__ import annotations
 
 import math
-from functools import cached_property
+from functools import cached_property, partial
 
 import casadi as ca
 import numpy as np
@@ -254,13 +254,22 @@ class Model:
         return irr.tabulated(*self.rail_table_args())
 
     def rail_table_args(self) -> tuple:
-        """``(profile Function, x_lo m, x_hi m, spacing m)`` of :attr:`rail_irregularity_fast`:
-        the route with the magnets' extent either side, 50 points a shortest wavelength."""
+        """``(profile Function, x_lo m, x_hi m, spacing m, grid)`` of
+        :attr:`rail_irregularity_fast`: the route with the magnets' extent either side, 50
+        points a shortest wavelength, evaluated by :attr:`rail_irregularity_grid`."""
         g, s = self.params.guideway, self.params.simulation
         extent = float(self.offsets.max() - self.offsets.min())
         lo = self.x_front_start - extent - 1.0
         hi = g.n_spans * g.span_length_m + s.departure_m + extent + 1.0
-        return self.rail_irregularity, lo, hi, self.params.irregularity.wavelength_min_m / 50.0
+        return (self.rail_irregularity, lo, hi, self.params.irregularity.wavelength_min_m / 50.0,
+                self.rail_irregularity_grid)
+
+    @property
+    def rail_irregularity_grid(self):
+        """``grid(x0, h, n) -> (r, dr/dx)``: :attr:`rail_irregularity` at the uniform grid
+        ``x0 + h * arange(n)`` (m), by :func:`~maglev_ctrl.physics.irregularity.on_grid`
+        (the same profile, equal to round-off)."""
+        return partial(irr.on_grid, self.params.irregularity, self.x_front_start)
 
     def mass_diagonal(self, n_spans: int | None = None) -> np.ndarray:
         """Diagonal of M for ``q`` (kg, kg m^2, then modal masses m L/2) for ``n_spans`` spans

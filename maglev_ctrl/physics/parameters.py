@@ -234,7 +234,7 @@ class Irregularity:
     wavelength_max_m: float = _f(80.0, "m", "-", "longest sampled wavelength (not in the paper)",
                                  0.05, 1e4)
     n_components: int = _f(400, "-", "-", "number of harmonic components (the profile "
-                           "is tabulated along the route at every model build: 4000 take 4 s "
+                           "is tabulated along the route at every model build: 4000 take 0.3 s "
                            "on two spans)", 1, 20000)
     taper_m: float = _f(10.0, "m", "-", "length over which the profile ramps in from zero at "
                         "the front magnet's start position (trimmed start)", 0.0, 1e4)

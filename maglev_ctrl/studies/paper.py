@@ -91,17 +91,19 @@ def _irregularity_data(model, params: prm.Parameters) -> dict:
 
     ir = params.irregularity
     g = params.guideway
-    x = np.linspace(model.x_front_start, g.n_spans * g.span_length_m, 8001)
+    x0, x1, n = model.x_front_start, g.n_spans * g.span_length_m, 8001
+    x = np.linspace(x0, x1, n)
     dx = 0.25
-    xs = np.arange(0, 2500, dx)
 
     def welch_of(seed):
-        f = irr.profile_function(prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0}), -1e9)
-        return welch(irr.evaluate(f, xs, slope=False)[0], fs=2 * np.pi / dx, nperseg=4096,
-                     detrend=False)
+        plain = prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0})
+        r = irr.on_grid(plain, -1e9, 0.0, dx, 10_000, slope=False)[0]    # x = 0 .. 2500 m
+        return welch(r, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
 
-    # 20 profiles of 10 000 points: shared with a forked child (the same numbers)
-    got = run_jobs([Job(tasks=[("r", lambda: irr.evaluate(model.rail_irregularity, x, slope=False)[0])])]
+    # 20 profiles of 10 000 points (on the grid: irr.on_grid), shared with a forked child
+    # (the same numbers)
+    route = functools.partial(irr.on_grid, ir, x0, x0, (x1 - x0) / (n - 1), n, slope=False)
+    got = run_jobs([Job(tasks=[("r", lambda: route()[0])])]
                    + [Job(tasks=[(seed, functools.partial(welch_of, seed))]) for seed in range(1, 21)])
     r, om = got["r"], got[1][0]
     dens = [got[seed][1] for seed in range(1, 21)]
@@ -392,8 +394,8 @@ def tabulate_seeds(params: prm.Parameters, seeds) -> None:
     """Tabulate the rail profile of each seed in this process (``physics.irregularity.
     tabulated``) before the sweeps: the worker processes forked by every sweep of the study
     (main, sensitivity, re-checks, second design) inherit the tables instead of computing
-    each seed's again (0.5 s a seed for the preset). The seeds are shared with a forked
-    child (:func:`~maglev_ctrl.design.jobs.run_jobs`): the same tables, in half the time."""
+    each seed's again (0.06-0.1 s a seed for the preset, on the grid). The seeds are
+    shared with a forked child (:func:`~maglev_ctrl.design.jobs.run_jobs`): the same tables, in half the time."""
     from ..design.jobs import Job, run_jobs
     from ..physics.model import Model
 
