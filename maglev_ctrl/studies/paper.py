@@ -83,8 +83,8 @@ def study_seeds(params: prm.Parameters, seeds) -> list[int]:
 
 def _irregularity_data(model, params: prm.Parameters) -> dict:
     """Fig. 5's numbers: the profile under the vehicle's path (x m, r m, its rms m after the
-    taper) and its PSD (m^2/(rad/m), Welch, mean of seeds 1-20) against eq 14 over the
-    spectrum's band (Omega rad/m)."""
+    taper) and its PSD (m^2/(rad/m), Welch, mean of seeds 1-20: profiles on the grid, in a
+    forked child) against eq 14 over the spectrum's band (Omega rad/m)."""
     from scipy.signal import welch
 
     from ..design.jobs import Job, run_jobs
@@ -100,9 +100,7 @@ def _irregularity_data(model, params: prm.Parameters) -> dict:
         r = irr.on_grid(plain, -1e9, 0.0, dx, 10_000, slope=False)[0]    # x = 0 .. 2500 m
         return welch(r, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
 
-    # 20 profiles of 10 000 points (on the grid: irr.on_grid), shared with a forked child
-    # (the same numbers)
-    route = functools.partial(irr.on_grid, ir, x0, x0, (x1 - x0) / (n - 1), n, slope=False)
+    route = functools.partial(model.rail_irregularity_grid, x0, (x1 - x0) / (n - 1), n)
     got = run_jobs([Job(tasks=[("r", lambda: route()[0])])]
                    + [Job(tasks=[(seed, functools.partial(welch_of, seed))]) for seed in range(1, 21)])
     r, om = got["r"], got[1][0]
@@ -394,8 +392,8 @@ def tabulate_seeds(params: prm.Parameters, seeds) -> None:
     """Tabulate the rail profile of each seed in this process (``physics.irregularity.
     tabulated``) before the sweeps: the worker processes forked by every sweep of the study
     (main, sensitivity, re-checks, second design) inherit the tables instead of computing
-    each seed's again (0.06-0.1 s a seed for the preset, on the grid). The seeds are
-    shared with a forked child (:func:`~maglev_ctrl.design.jobs.run_jobs`): the same tables, in half the time."""
+    each seed's again (0.06-0.1 s a seed for the preset, on the grid), shared with a forked
+    child (:func:`~maglev_ctrl.design.jobs.run_jobs`): the same tables, in half the time."""
     from ..design.jobs import Job, run_jobs
     from ..physics.model import Model
 
