@@ -2,8 +2,9 @@
 
 x = 0 is the left support of span 1; the front magnet starts ``simulation.approach_m``
 before it. :class:`Route` gives the magnet positions, the window of spans under the vehicle,
-and the per-step forcing every integrator needs (mode shapes at the magnets, the rail
-irregularity under them). :func:`free_vibration` evolves a span the vehicle has left.
+the Newmark step's per-step inputs (the frame position, the window span, the rail
+irregularity under the magnets; the step computes the mode shapes itself) and the whole
+forcing those make. :func:`free_vibration` evolves a span the vehicle has left.
 """
 
 from __future__ import annotations
