@@ -133,7 +133,10 @@ def _plant_key(model) -> str:
         from .parameters import Irregularity, dumps
 
         t = model.table
-        text = dumps(model.params.replace(irregularity=Irregularity()))
+        try:                                # every seed's parameters the same text
+            text = dumps(model.params.replace(irregularity=Irregularity()))
+        except Exception:                   # a set valid only with its own irregularity
+            text = dumps(model.params)
         digest = hashlib.sha256(text.encode())
         for a in (t.alpha_deg, t.c_y, t.c_m):
             digest.update(np.ascontiguousarray(a, float).tobytes())
