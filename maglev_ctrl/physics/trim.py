@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields, replace
 import casadi as ca
 import numpy as np
 
-from ..errors import EquilibriumError, captured_output, quoted
+from ..errors import EquilibriumError, ParameterError, captured_output, quoted
 from .inputs import SIZE as N_INPUTS
 from .inputs import RunInputs
 
@@ -135,7 +135,7 @@ def _plant_key(model) -> str:
         t = model.table
         try:                                # every seed's parameters the same text
             text = dumps(model.params.replace(irregularity=Irregularity()))
-        except Exception:                   # a set valid only with its own irregularity
+        except ParameterError:              # a set valid only with its own irregularity
             text = dumps(model.params)
         digest = hashlib.sha256(text.encode())
         for a in (t.alpha_deg, t.c_y, t.c_m):
