@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from maglev_ctrl.errors import EquilibriumError
 from maglev_ctrl.physics import trim as trim_mod
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import paper
+from maglev_ctrl.physics.structure import structural_key
 
 
 @pytest.fixture
@@ -64,3 +66,31 @@ def test_another_speed_gain_or_plant_is_solved_again(solves, tmp_path):
     e2 = second.equilibrium(second.run_inputs(400.0, aero_on=True))
     assert len(solves) == 6
     assert not np.array_equal(e1.q, e2.q) and not np.array_equal(e_heavy.q, e1.q)
+
+
+def test_a_paper_literal_set_has_a_structure_and_a_trim(solves):
+    """structural_text's neutral gains respect paper_literal (no gap feedback; it raised the
+    ParameterError of a neutral gap gain the printed law forbids): the key is shared across
+    the run inputs, the trim keyed by it is solved; with aero the flux-only law has none."""
+    lit = paper().replace(**{"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0,
+                             "simulation.paper_literal": True})
+    assert structural_key(lit) == structural_key(lit.replace(**{"controller.kp": 0.05}))
+    assert structural_key(lit) != structural_key(paper())
+    m = Model(lit)
+    eq = m.equilibrium(m.run_inputs(300.0, aero_on=False))
+    assert np.all(np.isfinite(eq.q)) and np.all(eq.h > 0) and len(solves) == 1
+    with pytest.raises(EquilibriumError, match="flux-only law"):
+        m.equilibrium(m.run_inputs(300.0, aero_on=True))
+
+
+def test_a_paper_literal_set_runs_through_newmark():
+    """The printed law (aero off, two spans) is stepped to the end; its structural text
+    raised a ParameterError before the first step at 4b525bf."""
+    from maglev_ctrl.solvers.simulate import simulate
+
+    lit = paper().replace(**{"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0,
+                             "simulation.paper_literal": True, "guideway.n_spans": 2,
+                             "aero.enabled": False})
+    s = simulate(Model(lit), 300.0, aero=False, record=False).summary
+    assert s.status == "ok" and s.completed and s.steps > 1000
+    assert np.isfinite(s.a_v_max) and s.gap_min > lit.magnet.contact_gap_m

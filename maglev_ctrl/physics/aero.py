@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import io
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import casadi as ca
@@ -22,6 +21,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .parameters import Aero
+from .structure import table_text
 
 __all__ = ["AeroTable", "load_table", "coefficient", "loads"]
 
@@ -48,16 +48,7 @@ def load_table(path: str | Path | None = None) -> AeroTable:
     ``None`` or ``""`` reads the shipped illustrative table. Raises ParameterError naming
     the file and row for anything malformed.
     """
-    if not path:
-        text = resources.files("maglev_ctrl.data").joinpath("aero_default.csv").read_text()
-        source = "maglev_ctrl/data/aero_default.csv (illustrative)"
-    else:
-        source = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8-sig")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ParameterError(f"aero.table = '{path}': cannot read: "
-                                 f"{getattr(exc, 'strerror', None) or exc}") from None
+    text, source = table_text(path)
     rows = [r for r in csv.reader(io.StringIO(text))
             if r and not r[0].lstrip().startswith("#")]
     if not rows or [c.strip() for c in rows[0]] != ["alpha_deg", "C_y", "C_M"]:

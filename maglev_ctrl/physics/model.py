@@ -45,6 +45,7 @@ from .inputs import SIZE as N_INPUTS
 from .inputs import RunInputs
 from .layout import VEHICLE_DOFS, Layout  # noqa: F401  (re-exported: model.Layout)
 from .parameters import Parameters
+from .structure import structural_key
 
 __all__ = ["Layout", "Model", "VEHICLE_DOFS", "mode_shape_function", "window_shape_function",
            "kmh", "N_INPUTS", "schedule_band", "scheduled_gains", "require_one_gain_set"]
@@ -247,6 +248,13 @@ class Model:
         """``rail_irregularity(x) -> (r, dr/dx)``: the eq 14 profile, ramping in at the front
         magnet's start position (so a trimmed start sees none)."""
         return irr.profile_function(self.params.irregularity, self.x_front_start)
+
+    @cached_property
+    def structural_key(self) -> str:
+        """:func:`~maglev_ctrl.physics.parameters.structural_key` of the parameters: models
+        with the same key share one compiled Newmark step and, at the same run inputs, one
+        trim."""
+        return structural_key(self.params)
 
     @cached_property
     def rail_irregularity_fast(self) -> irr.HermiteProfile:

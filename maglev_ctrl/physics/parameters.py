@@ -582,6 +582,9 @@ def structural_text(params: Parameters) -> str:
     run-time inputs (:data:`RUN_INPUT_FIELDS`) and the irregularity (it reaches the step as
     forcing) set to neutral values; a derivative gain only by whether it is there (it adds
     the filter states)."""
-    neutral = params.replace(irregularity=Irregularity(), verdict=Verdict(), **RUN_INPUT_FIELDS,
+    neutral = dict(RUN_INPUT_FIELDS)
+    if params.simulation.paper_literal:     # the printed law has no gap feedback: gains 0
+        neutral.update({"controller.gap_gain": 0.0, "controller.gap_rate_gain": 0.0})
+    neutral = params.replace(irregularity=Irregularity(), verdict=Verdict(), **neutral,
                              **{"controller.kd": 1.0 if params.controller.kd > 0 else 0.0})
     return dumps(neutral)

@@ -10,14 +10,13 @@ rootfinder, built once per model) solves it.
 
 from __future__ import annotations
 
-import hashlib
 from collections import OrderedDict
 from dataclasses import dataclass, fields, replace
 
 import casadi as ca
 import numpy as np
 
-from ..errors import EquilibriumError, ParameterError, captured_output, quoted
+from ..errors import EquilibriumError, captured_output, quoted
 from .inputs import SIZE as N_INPUTS
 from .inputs import RunInputs
 
@@ -109,7 +108,7 @@ def trim(model, p: RunInputs, Phi: np.ndarray | None = None, integral: bool | No
     K = lay.n_magnets
     Phi = np.zeros((K, lay.n_girder)) if Phi is None else np.asarray(Phi, float)
     integral = bool(p.ki > 0) if integral is None else integral
-    key = (_plant_key(model), p.vector().tobytes(), integral, Phi.shape, Phi.tobytes())
+    key = (model.structural_key, p.vector().tobytes(), integral, Phi.shape, Phi.tobytes())
     if key in _trims:
         _trims.move_to_end(key)
     else:
@@ -123,26 +122,6 @@ def trim(model, p: RunInputs, Phi: np.ndarray | None = None, integral: bool | No
 #: trims kept per process (:func:`trim`): every (speed, aero, gains) of a sweep's structure
 TRIMS_KEPT = 512
 _trims: OrderedDict = OrderedDict()
-
-
-def _plant_key(model) -> str:
-    """What the equilibrium depends on besides the run's inputs ``p``: the model's
-    parameters but the irregularity (which the trim does not see: the rail is level) and
-    the aerodynamic table's contents (read when the model was built)."""
-    def build():
-        from .parameters import Irregularity, dumps
-
-        t = model.table
-        try:                                # every seed's parameters the same text
-            text = dumps(model.params.replace(irregularity=Irregularity()))
-        except ParameterError:              # a set valid only with its own irregularity
-            text = dumps(model.params)
-        digest = hashlib.sha256(text.encode())
-        for a in (t.alpha_deg, t.c_y, t.c_m):
-            digest.update(np.ascontiguousarray(a, float).tobytes())
-        return digest.hexdigest()
-
-    return model.cached("trim_plant_key", build)
 
 
 def _solve(model, p: RunInputs, Phi: np.ndarray, integral: bool) -> Trim:

@@ -414,7 +414,7 @@ def newmark_for(model: Model) -> NewmarkIntegrator:
     a sweep over speeds or seeds builds the step Function once per process.
     """
     def build():
-        key = structural_key(model.params)
+        key = model.structural_key
         if key not in _shared:
             _shared[key] = NewmarkIntegrator.for_model(model)
         return _shared[key]
@@ -423,8 +423,9 @@ def newmark_for(model: Model) -> NewmarkIntegrator:
 
 
 def structural_key(params) -> str:
-    """The parameters that shape the step Function (:func:`~maglev_ctrl.physics.parameters.
-    structural_text`: speed, dt, gains and the irregularity reach the step as inputs)."""
-    from ..physics.parameters import structural_text
+    """The parameters that shape the step Function (:func:`~maglev_ctrl.physics.structure.
+    structural_key`: speed, dt, gains and the irregularity reach the step as inputs; the
+    aerodynamic table by its contents)."""
+    from ..physics.structure import structural_key as key
 
-    return structural_text(params)
+    return key(params)

@@ -64,14 +64,11 @@ def _source_hash() -> str:
 
 def _marker(params: prm.Parameters) -> Path:
     """The cache's marker that ``params``' structure has been compiled (module docstring)."""
+    from ..physics.structure import structural_key
     from ..solvers.codegen import cache_dir
 
-    text = prm.structural_text(params)
-    table = Path(params.aero.table) if params.aero.table else None
-    if table is not None and table.is_file():
-        text += table.read_text()
-    key = hashlib.sha256((text + _source_hash()).encode()).hexdigest()[:20]
-    return cache_dir() / f"prebuilt_{key}"
+    key = hashlib.sha256((structural_key(params) + _source_hash()).encode()).hexdigest()
+    return cache_dir() / f"prebuilt_{key[:20]}"
 
 
 def _build(params: prm.Parameters) -> None:
