@@ -34,7 +34,7 @@ from maglev_ctrl.solvers.newmark import NewmarkIntegrator, newmark_for
 from maglev_ctrl.solvers.reference import (reference_initial_state, reference_ode,
                                            reference_state_scale)
 from maglev_ctrl.solvers.route import Route
-from maglev_ctrl.solvers.newmark_run import forcing_vector
+from maglev_ctrl.solvers.newmark_run import step_inputs
 
 
 def metrics_from_states(model, route, p, sol_t, sol_x):
@@ -62,7 +62,7 @@ def _best(fun, reps=7):
 
 #: where a run's time goes: label -> (owner, attribute) timed inside simulate
 PHASES = {"step (in the run)": (NewmarkIntegrator, "run_steps"),
-          "step inputs": (_run, "forcing_vector"), "checks": (_run, "first_failure"),
+          "step inputs": (_run, "step_inputs"), "checks": (_run, "first_failure"),
           "histories": (_run, "newmark_histories"), "dataset + summary": (_sim, "_assemble"),
           "trim": (_Model, "equilibrium")}
 #: the same split before issue 12's overhead work (700 km/h, 1 ms, best of 15 warm runs,
@@ -156,7 +156,7 @@ def _step_alone(model, speed, dt) -> float:
     route = Route(model, pi.speed_m_s, pi.dt_s)
     t = np.arange(1, route.n_steps + 1) * dt
     tt = t[np.flatnonzero(route.rear_span(t) == 0)[0]:][:1024]
-    u = forcing_vector(route, tt, 0, model.layout.n_window)
+    u = step_inputs(route, tt, 0)
     X0 = nw.rest_state(model.equilibrium(pi))
     return _best(lambda: nw.run_steps(X0, u, pi.vector()), reps=15) / len(tt) * 1e6
 
@@ -216,7 +216,7 @@ def main():
     route = Route(model, pi.speed_m_s, pi.dt_s)
     tt = np.arange(1, 1025) * pi.dt_s + 1.0
     per_step = _step_alone(model, args.speed, args.dt) * 1e-6
-    forcing = _best(lambda: forcing_vector(route, tt, 0, model.layout.n_window)) / 1024
+    forcing = _best(lambda: step_inputs(route, tt, 0)) / 1024
     all_in = warm.wall_time_s / steps
     print(f"Newmark at {args.speed:g} km/h, dt {args.dt * 1e3:g} ms: {steps} steps, "
           f"cold {cold.wall_time_s:.3f} s, warm {warm.wall_time_s:.3f} s, Newton iterations "

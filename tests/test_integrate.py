@@ -129,8 +129,8 @@ def test_forcing_blocks_and_chunk_checks_do_not_change_a_run(monkeypatch, kw):
     model = Model(paper().replace(**{"guideway.n_spans": 3, **kw}))
     fast = simulate(model, 500.0, aero=True)
     calls = []
-    forcing = newmark_run.forcing_vector
-    monkeypatch.setattr(newmark_run, "forcing_vector", lambda *a: calls.append(1) or forcing(*a))
+    inputs = newmark_run.step_inputs
+    monkeypatch.setattr(newmark_run, "step_inputs", lambda *a: calls.append(1) or inputs(*a))
     monkeypatch.setattr(newmark_run, "FORCING_STEPS", 1)          # one call per chunk, as before
     per_chunk = simulate(model, 500.0, aero=True)
     assert len(calls) > 3

@@ -8,7 +8,7 @@ from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import paper
 from maglev_ctrl.solvers.newmark import NewmarkIntegrator
 from maglev_ctrl.solvers.route import SHAPE_BLOCK, Route
-from maglev_ctrl.solvers.newmark_run import forcing_vector
+from maglev_ctrl.solvers.newmark_run import step_inputs
 
 
 class FullSystem(NewmarkIntegrator):
@@ -32,7 +32,7 @@ def _pair(params, speed, n=400):
     X0[3 * fast.n2:3 * fast.n2 + fast.n1] = eq.y
     t = np.arange(1, route.n_steps + 1) * p.dt_s
     tt = t[route.rear_span(t) == 0][:n]        # the rear magnet on span 1: both spans loaded
-    u = forcing_vector(route, tt, 0, m.layout.n_window)      # what the fast step reads
+    u = step_inputs(route, tt, 0)                           # what the fast step reads
     f = route.forcing(tt, 0, m.layout.n_window).T            # the forcing it computes from u
     assert np.abs(f[:2 * m.layout.n_magnets * m.layout.n_girder]).max() > 0.5
     return m, fast, full, X0, (u, f), p.vector()

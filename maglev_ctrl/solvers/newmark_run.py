@@ -25,7 +25,7 @@ from .failure import InterruptWatch, first_failure, interrupted_error
 from .newmark import newmark_for
 from .route import Route, free_vibration
 
-__all__ = ["run_newmark", "step_window", "newmark_histories", "forcing_vector",
+__all__ = ["run_newmark", "step_window", "newmark_histories", "step_inputs",
            "CHUNK_STEPS", "FORCING_STEPS"]
 
 
@@ -81,7 +81,7 @@ def step_window(model: Model, nw, route: Route, p, X: np.ndarray, progress):
                 m = int(other[0]) if other.size else len(ahead)
                 if n + m > f0 + F.shape[0]:
                     f0, blk = n, slice(n, _forcing_stop(rear, n, m))
-                    F = forcing_vector(route, t[blk], rear[blk], lay.n_window, scratch).T
+                    F = step_inputs(route, t[blk], rear[blk], scratch).T
                 f, tt = F[n - f0:n - f0 + m].T, t[n:n + m]
                 Xs, diag, out = nw.run_steps(X, f, pv)
                 idx, failure = first_failure(
@@ -129,16 +129,12 @@ def _shift_window(X: np.ndarray, nw, lay, window0: int, s: int, t_rel: float,
     return X
 
 
-def forcing_vector(route: Route, tt: np.ndarray, s, n_window: int,
-                   scratch: dict | None = None) -> np.ndarray:
+def step_inputs(route: Route, tt: np.ndarray, s, scratch: dict | None = None) -> np.ndarray:
     """The step's inputs ``u = [x_mid, s, r, rdot]`` (columns: the steps ``tt``) for the
     window starting at span ``s`` (one span, or one per step), from which the step computes
-    its forcing (:func:`~maglev_ctrl.solvers.newmark.model_forcing`; ``n_window`` spans, the
-    layout's): a transposed view of the C-ordered (step, u) array of
-    :meth:`~maglev_ctrl.solvers.route.Route.step_inputs` (``scratch``: its reused memory)."""
-    if n_window != route.model.layout.n_window:
-        raise ValueError(f"n_window = {n_window}: the step's window has "
-                         f"{route.model.layout.n_window} spans")
+    its forcing (:func:`~maglev_ctrl.solvers.newmark.model_forcing`): a transposed view of
+    the C-ordered (step, u) array of :meth:`~maglev_ctrl.solvers.route.Route.step_inputs`
+    (``scratch``: its reused memory)."""
     return route.step_inputs(tt, s, scratch).T
 
 
