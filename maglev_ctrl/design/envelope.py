@@ -51,6 +51,7 @@ from ..errors import MaglevError
 from ..physics.model import Model
 from ..physics.trim import Trim
 from .disk import refine_peak, refined_disk_margins
+from .freqresp import ModalResponse, direct_response
 from .linearise import (LinearPlant, check_equilibrium, open_loop_symbols, operating_point,
                         plant_state_indices)
 from .margins import gain_window
@@ -286,56 +287,25 @@ def open_loop_responses(dp: DesignPlant, omega: np.ndarray) -> tuple:
     """``(P0, Ph, Pdh)``, each (len(w), K, K): the responses of ``e0``, the gap deviation and
     the gap rate to the voltage commands; the loop gain is ``-c(jw) (P0 + g_h Ph + g_d Pdh)``.
     Direct solves of ``(jw I - A) X = B`` (see :class:`Responses` for the fast form)."""
-    n = dp.A.shape[0]
-    C = np.vstack([dp.Ce0, dp.Ch, dp.Cdh])
-    out = np.empty((len(omega), 3 * dp.K, dp.K), complex)
-    eye = np.eye(n)
-    for s in range(0, len(omega), 256):
-        w = omega[s:s + 256]
-        X = np.linalg.solve(1j * w[:, None, None] * eye[None] - dp.A[None], dp.B[None])
-        out[s:s + 256] = C[None] @ X
+    out = direct_response(dp.A, dp.B, np.vstack([dp.Ce0, dp.Ch, dp.Cdh]), omega)
     K = dp.K
     return out[:, :K], out[:, K:2 * K], out[:, 2 * K:]
 
 
 class Responses:
-    """:func:`open_loop_responses` of one point at any frequencies, from the eigenvalue
-    decomposition ``A = V diag(lam) V^-1`` computed once: ``C V diag(1 / (jw - lam)) V^-1 B``
-    (the constant parts ``C V`` and ``V^-1 B`` cached; about 80 times faster than the solves
-    on a 4000-point grid). Checked against the direct solve at the plant's lightly damped
-    pole frequencies and three others when built; a plant whose decomposition is not accurate
-    to ``RTOL`` there (a nearly defective ``A``) keeps the direct solves."""
-
-    RTOL = 1e-9
+    """:func:`open_loop_responses` of one point at any frequencies, from the balanced
+    eigendecomposition computed once (:class:`~maglev_ctrl.design.freqresp.ModalResponse`:
+    about 80 times faster than the solves on a 4000-point grid, checked when built; a nearly
+    defective ``A`` keeps the direct solves, :attr:`direct`)."""
 
     def __init__(self, dp: DesignPlant):
         self.dp, self.K = dp, dp.K
-        lam, V = np.linalg.eig(dp.A)
-        self.lam = lam
-        self.CV = np.vstack([dp.Ce0, dp.Ch, dp.Cdh]) @ V      # (3K, n)
-        try:
-            self.VB = np.linalg.solve(V, dp.B)
-        except np.linalg.LinAlgError:
-            self.direct = True
-            return
-        self.direct = False
-        # W[j, (i, k)] = (C V)_ij (V^-1 B)_jk: the response is one matrix product (w, n) (n, .)
-        self.W = (self.CV.T[:, :, None] * self.VB[:, None, :]).reshape(len(lam), -1)
-        probe = np.r_[1e-1, 1e2, 1e4, np.abs(lam.imag[(lam.imag > 0) & (-lam.real
-                                                                           < 0.1 * lam.imag)])]
-        ref = np.concatenate(open_loop_responses(dp, probe), axis=1)
-        got = np.concatenate(self(probe), axis=1)
-        err = np.linalg.norm((got - ref).reshape(len(probe), -1), axis=1)
-        self.direct = bool(np.any(err > self.RTOL * np.linalg.norm(ref.reshape(len(probe), -1),
-                                                                   axis=1)))
+        self.modal = ModalResponse(dp.A, dp.B, np.vstack([dp.Ce0, dp.Ch, dp.Cdh]))
+        self.direct = self.modal.direct
 
     def __call__(self, omega) -> tuple:
         """``(P0, Ph, Pdh)`` at ``omega`` (rad/s; an array, or a scalar: arrays of length 1)."""
-        omega = np.atleast_1d(np.asarray(omega, float))
-        if self.direct:
-            return open_loop_responses(self.dp, omega)
-        r = 1.0 / (1j * omega[:, None] - self.lam[None, :])
-        out = (r @ self.W).reshape(len(omega), -1, self.K)
+        out = self.modal(omega)
         K = self.K
         return out[:, :K], out[:, K:2 * K], out[:, 2 * K:]
 

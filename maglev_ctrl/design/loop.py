@@ -20,6 +20,7 @@ import control
 import numpy as np
 
 from ..errors import MaglevError
+from .freqresp import ModalResponse, direct_response
 from .linearise import LinearPlant
 
 __all__ = ["Loop", "SWEPT_GAINS", "pid_matrices", "pi_controller", "close_loop",
@@ -149,6 +150,9 @@ def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float
     return np.linalg.eigvals(close_loop(plant, loop.controller_matrices(plant.K, kp, ki, kd, tf)))
 
 
+#: frequencies from which :func:`loop_frequency_response` uses the modal form (below: solves)
+MODAL_MIN_POINTS = 16
+
 #: closed loops whose eigenvalues one LAPACK call takes at once (memory: 256 N^2 values)
 EIG_BATCH = 256
 
@@ -185,23 +189,14 @@ def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, k
     """G(jw) = C(jw) P(jw), shape (len(w), K, K); closed loop: det(I - G) = 0.
 
     The return ratio in the negative-feedback convention is L = -G (critical point -1).
+    ``P(jw)`` comes from :mod:`~maglev_ctrl.design.freqresp`: the balanced modal form on
+    grids of :data:`MODAL_MIN_POINTS` frequencies or more (one eigendecomposition, 1e-13
+    accurate on the paper's plants), LU solves at fewer (a crossing, a margin's frequency).
     """
-    A, B, Ce = plant.A, plant.B, plant.Ce
     omega = np.asarray(omega, dtype=float)
     Cs = loop.frequency_response(plant.K, omega, kp, ki, kd, tf)
-    n = A.shape[0]
-    out = np.empty((len(omega), plant.K, plant.K), complex)
-    diag = np.arange(n)
-    M = np.empty((min(len(omega), 256), n, n), complex)
-    for start in range(0, len(omega), 256):          # batched solves, bounded memory
-        w = omega[start:start + 256]
-        # j w I - A, the same values as that expression: real 0 - A, imaginary w on the diagonal
-        m = M[:len(w)]
-        m.real = 0.0 - A
-        m.imag = 0.0
-        m.imag[:, diag, diag] = w[:, None]
-        X = np.linalg.solve(m, B[None])
-        out[start:start + 256] = Cs[start:start + 256] @ (Ce[None] @ X)
-    return out
-
-
+    if len(omega) >= MODAL_MIN_POINTS:
+        P = ModalResponse(plant.A, plant.B, plant.Ce)(omega)
+    else:
+        P = direct_response(plant.A, plant.B, plant.Ce, omega)
+    return Cs @ P
