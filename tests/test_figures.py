@@ -172,3 +172,8 @@ def test_paper_figures_state_dt_and_step_error(drawn, tmp_path):
     assert "Aero-on / aero-off ratio" in ratio and "paired per seed" in ratio
     assert "a_v,max ratio: 0.05%" in ratio and "girder a_max ratio: not checked" in ratio
     assert math.isfinite(float(np.nanmax(data["ratios"]["a_v_max"]["mean"])))
+    # drawn by this process and a forked one, as the study draws them: the same files
+    (tmp_path / "parallel").mkdir()
+    assert paper_report.write_figures(data, tmp_path / "parallel", parallel=True) == names
+    for name in names:
+        assert (tmp_path / "parallel" / name).read_bytes() == (tmp_path / name).read_bytes()

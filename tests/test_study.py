@@ -92,7 +92,7 @@ def test_excitation_speeds_and_fig7_peaks():
 def test_figure_changes_of_a_recheck():
     """figure_changes: the largest relative change of each figure (its speed) and the mean,
     over the common speeds, seeds averaged; a failed run (NaN) is left out."""
-    from maglev_ctrl.studies.paper import figure_changes
+    from maglev_ctrl.studies.paper_rechecks import figure_changes
 
     speeds, aero, seeds = [100.0, 200.0, 300.0], ["on", "off"], [1, 2]
     base = np.ones((3, 2, 2))

@@ -202,6 +202,66 @@ def test_unexpected_error_stops_after_the_other_runs_and_is_retried(tmp_path, mo
     assert np.all(ds.status.values == 0) and np.all(np.isfinite(ds.a_v_max.values))
 
 
+# ---- several sweeps in one batch --------------------------------------------------------------
+
+def test_sweeps_in_one_batch_equal_the_sweeps_alone(tmp_path):
+    """run_sweeps: two sweeps of different parameters (another gap gain) through one pool of
+    two workers write the datasets the sweeps write alone, number for number; each summary
+    counts its own runs and names the other folder; the second sweep of the same folders
+    computes nothing."""
+    from maglev_ctrl.studies.sweep import Sweep, run_sweeps
+
+    base = loads(SHORT)
+    other = base.replace(**{"controller.gap_gain": 1.2 * base.controller.gap_gain})
+    grid = dict(speeds_kmh=[300.0, 400.0, 500.0], aero="both", seeds=[1, 2])
+    alone = [run_sweep(p, out=tmp_path / f"alone{i}", workers=2, progress=False, **grid)
+             for i, p in enumerate((base, other))]
+    sweeps = [Sweep(p, out=tmp_path / f"batch{i}", **grid) for i, p in enumerate((base, other))]
+    together = run_sweeps(sweeps, workers=2, progress=False)
+    for a, b in zip(alone, together, strict=True):
+        xr.testing.assert_identical(numbers(a), numbers(b))
+    assert not np.allclose(together[0].a_v_max.values, together[1].a_v_max.values)
+    for i in range(2):
+        s = json.loads((tmp_path / f"batch{i}" / "summary.json").read_text())
+        assert (s["n_computed"], s["n_reused"]) == (12, 0)
+        assert s["run_with"] == [str(tmp_path / f"batch{1 - i}")]
+        assert s["executor"]["kind"] == "process-pool"
+        assert xr.open_dataset(tmp_path / f"batch{i}" / "sweep.nc").sizes["seed"] == 2
+    assert "run_with" not in json.loads((tmp_path / "alone0" / "summary.json").read_text())
+    again = run_sweeps(sweeps, workers=2, progress=False)
+    for a, b in zip(together, again, strict=True):
+        xr.testing.assert_identical(numbers(a), numbers(b))
+    s = json.loads((tmp_path / "batch0" / "summary.json").read_text())
+    assert (s["n_computed"], s["n_reused"]) == (0, 12)
+
+
+def test_sweeps_of_the_same_parameters_share_their_runs(tmp_path):
+    """Two sweeps of the same parameters in one batch, in two folders: each run is computed
+    once (one record, saved in both folders)."""
+    from maglev_ctrl.studies.sweep import Sweep, run_sweeps
+
+    p = loads(SHORT)
+    a, b = run_sweeps([Sweep(p, [300.0, 400.0], out=tmp_path / "a"),
+                       Sweep(p, [400.0], out=tmp_path / "b")], workers=1, progress=False)
+    xr.testing.assert_identical(a.sel(speed_kmh=[400.0]), b)      # wall times included
+    ra = json.loads((tmp_path / "a" / "runs" / "v400.0_on_s1.json").read_text())
+    rb = json.loads((tmp_path / "b" / "runs" / "v400.0_on_s1.json").read_text())
+    assert ra == rb
+
+
+def test_sweeps_of_a_batch_may_not_share_a_folder(tmp_path, capsys):
+    from maglev_ctrl.errors import ParameterError
+    from maglev_ctrl.studies.sweep import Sweep, run_sweeps
+
+    p = loads(SHORT)
+    with pytest.raises(ParameterError, match="share a folder") as err:
+        run_sweeps([Sweep(p, [300.0], out=tmp_path / "x"),
+                    Sweep(p.replace(**{"controller.gap_gain": 1.0}), [400.0],
+                          out=tmp_path / "y" / ".." / "x")], workers=1, progress=False)
+    assert err.value.argument == "out"
+    assert not (tmp_path / "x").exists()
+
+
 # ---- bad input --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("args, word", [

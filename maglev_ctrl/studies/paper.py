@@ -47,10 +47,11 @@ from ..physics.model import require_one_gain_set
 from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_checks import step_size_check
-from .paper_sensitivity import sensitivity
+from .paper_rechecks import recheck_sweeps, rechecks
+from .paper_sensitivity import sensitivity, sensitivity_sweeps
 from .paper_verdicts import (BANDS, CLAIMS, _sel, band_ratios, claim_verdicts,
                              status_names)
-from .prebuild import actuator_variant, compile_ahead, modal_variant, study_variants
+from .prebuild import compile_ahead, study_variants
 
 __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "band_ratios",
            "status_names", "step_size_check", "DEFAULT_SEEDS",
@@ -175,91 +176,6 @@ def comfort_and_actuator(ds: xr.Dataset, speeds_kmh=(100.0, 300.0, 500.0, 700.0)
             rows.append(dict(speed_kmh=v, aero=aero, **{
                 k: float(_sel(ds, k, aero).sel(speed_kmh=v)) for k in have}))
     return rows
-
-
-def _recheck(variant: prm.Parameters, ds: xr.Dataset, out: Path, *, quick: bool, workers,
-             scheduler, progress, dt: float, failures=(), step_errors=None,
-             part: str = "re-check") -> tuple[list, list[dict], list[dict]]:
-    """The sweep again with ``variant`` on a coarser grid (every 100 km/h with ``quick``, else
-    every 50 km/h), aero on and off, on the study's first seed only, into ``out``; each
-    claim's verdict on the same speeds and seed of ``ds`` (its ``failures``) and of the
-    variant (its own failed runs), both against the study's ``step_errors``, and whether it
-    changed. Returns the speeds (km/h), the rows and the variant's failed runs."""
-    from .sweep import run_sweep
-
-    speeds = np.arange(100.0, 700.01, 100.0 if quick else 50.0)
-    seed = int(variant.irregularity.seed)
-    ds_var = run_sweep(variant, speeds, aero=("on", "off"), seeds=[seed], out=out,
-                       workers=workers, scheduler=scheduler, progress=progress)
-    var_failed = chk.sweep_failures(ds_var, out, part, dt)
-    h0 = variant.magnet.nominal_gap_m
-    base_failed = [f for f in failures if f["speed_kmh"] in set(speeds.tolist())
-                   and f.get("seed") in (None, seed)]
-    base_ds = ds.sel(speed_kmh=speeds)
-    base_ds = base_ds.sel(seed=[seed]) if "seed" in ds.dims else base_ds
-    base = {v["claim"]: v for v in claim_verdicts(base_ds, h0,
-                                                   failures=base_failed, step_errors=step_errors)}
-    rows = []
-    changes = figure_changes(base_ds, ds_var)
-    for v in claim_verdicts(ds_var, h0, failures=var_failed, step_errors=step_errors):
-        b = base[v["claim"]]
-        rows.append(dict(claim=v["claim"], holds_base=b["holds"], holds_variant=v["holds"],
-                         state_base=b["state"], state_variant=v["state"],
-                         changed=b["state"] != v["state"], evidence_variant=v["evidence"],
-                         reason_variant=v["reason"]))
-    return speeds.tolist(), rows, var_failed, changes
-
-
-def figure_changes(base: xr.Dataset, variant: xr.Dataset) -> list[dict]:
-    """How much a re-check moves each figure: per figure (a_v,max, girder a_max) and aero
-    setting, the relative change ``variant / base - 1`` at the common speeds and seeds
-    (runs that failed in either left out): the largest in magnitude, its speed (km/h), and
-    the mean."""
-    out = []
-    for var in ("a_v_max", "a_mid_max_departure"):
-        for aero in ("off", "on"):
-            b = base[var].sel(aero=aero)
-            r = (variant[var].sel(aero=aero).sel(speed_kmh=b.speed_kmh) / b - 1.0)
-            r = r.mean("seed") if "seed" in r.dims else r
-            vals = r.values.astype(float)
-            ok = np.isfinite(vals)
-            if not ok.any():
-                out.append(dict(quantity=var, aero=aero, largest=None, at_kmh=None, mean=None))
-                continue
-            k = int(np.nanargmax(np.where(ok, np.abs(vals), -1.0)))
-            out.append(dict(quantity=var, aero=aero, largest=float(vals[k]),
-                            at_kmh=float(r.speed_kmh.values[k]), mean=float(np.mean(vals[ok]))))
-    return out
-
-
-def modal_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict:
-    """The claims re-checked with one more girder mode per span (``out/modal_check``); ``kw``
-    as :func:`_recheck`'s."""
-    n = params.guideway.modes_per_span
-    speeds, rows, failed, changes = _recheck(modal_variant(params), ds, out / "modal_check",
-                                             part="modal check", **kw)
-    return dict(label=f"{n + 1} instead of {n} girder modes per span", folder="modal_check",
-                seed=int(params.irregularity.seed),
-                base=f"{n} modes", variant=f"{n + 1} modes", speeds_kmh=speeds, claims=rows,
-                failed=failed, figure_changes=changes,
-                note=(f"mode {n + 1} has a node at midspan (sin({n + 1} pi/2) = 0): the "
-                      "girder a_max sees it only through the coupling; its modal convergence "
-                      "needs the next odd mode (docs/model.md s.9)") if (n + 1) % 2 == 0 else "")
-
-
-def actuator_check(params: prm.Parameters, ds: xr.Dataset, out: Path, **kw) -> dict | None:
-    """The claims re-checked with the amplifier of ``verdict.check_voltage_limit_V``
-    (``out/actuator_check``); None when that is no tighter than the study's own amplifier."""
-    limit, variant = params.verdict.check_voltage_limit_V, actuator_variant(params)
-    if variant is None:
-        return None
-    speeds, rows, failed, changes = _recheck(variant, ds, out / "actuator_check",
-                                             part="actuator check", **kw)
-    return dict(label=f"a {limit:g} V amplifier (coil voltage saturation, current >= 0, "
-                      "anti-windup)", folder="actuator_check", base="ideal amplifier",
-                seed=int(params.irregularity.seed),
-                variant=f"{limit:g} V", speeds_kmh=speeds, claims=rows, failed=failed,
-                figure_changes=changes)
 
 
 def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],
@@ -406,32 +322,48 @@ def tabulate_seeds(params: prm.Parameters, seeds) -> None:
 
 
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
-                 workers, scheduler, progress, part: str = "sweep") -> dict:
-    """One design's main sweep (100-700 km/h, every 5 km/h, 100 with ``quick``; aero on and
-    off; ``seed_list``) into ``out/sweep_runs`` and ``out/sweep.nc``, its failed runs, the
-    step-size check on its first seed and the modal / actuator re-checks (``out/...``).
-    Returns ``ds``, ``failed``, ``sc`` (:func:`_step_checks`), ``rechecks`` and ``timings``
-    (s: sweep, step-size check, re-checks)."""
-    from .sweep import run_sweep
+                 workers, scheduler, progress, part: str = "sweep",
+                 sensitivity_seeds: list[int] | None = None) -> dict:
+    """One design's runs, in one batch (:func:`~maglev_ctrl.studies.sweep.run_sweeps`): the
+    main sweep (100-700 km/h, every 5 km/h, 100 with ``quick``; aero on and off;
+    ``seed_list``) into ``out/sweep_runs`` and ``out/sweep.nc``, the modal / actuator
+    re-checks' (:mod:`~maglev_ctrl.studies.paper_rechecks`) and, with ``sensitivity_seeds``,
+    the aerodynamic-table sensitivity's (:mod:`~maglev_ctrl.studies.paper_sensitivity`);
+    then the main sweep's failed runs, the step-size check on its first seed, the re-checks
+    and the sensitivity. Returns ``ds``, ``failed``, ``sc`` (:func:`_step_checks`),
+    ``rechecks``, ``sens`` (None without ``sensitivity_seeds``) and ``timings`` (s:
+    ``sweeps_s``, every run of the batch; the step-size check; the re-checks' and the
+    sensitivity's evaluation)."""
+    from .sweep import Sweep, run_sweeps
 
     tm, t1 = {}, time.perf_counter()
     tabulate_seeds(p, seed_list)
-    ds = run_sweep(p, np.arange(100.0, 700.01, 100.0 if quick else 5.0), aero=("on", "off"),
-                   seeds=seed_list, out=out / "sweep_runs", workers=workers,
-                   scheduler=scheduler, progress=progress)
+    main = Sweep(p, np.arange(100.0, 700.01, 100.0 if quick else 5.0), ("on", "off"), seed_list,
+                 out / "sweep_runs")
+    checks = recheck_sweeps(p, out, quick)
+    speeds = SENSITIVITY_SPEEDS[bool(quick)]
+    sens = [] if sensitivity_seeds is None else sensitivity_sweeps(p, speeds, out,
+                                                                   sensitivity_seeds)
+    got = run_sweeps([main, *checks.values(), *sens], workers=workers, scheduler=scheduler,
+                     progress=progress)
+    ds = got[0]
     failed = chk.sweep_failures(ds, out / "sweep_runs", part, dt)
-    tm["sweep_s"] = time.perf_counter() - t1
+    tm["sweeps_s"] = time.perf_counter() - t1
     write_netcdf(out / "sweep.nc", ds)
     t3 = time.perf_counter()
     sc = _first_seed_checks(p, ds, failed, seed_list[0], quick, dt)
     tm["step_size_check_s"] = time.perf_counter() - t3
     t5 = time.perf_counter()
-    kw = dict(quick=quick, workers=workers, scheduler=scheduler, progress=progress, dt=dt,
-              failures=failed, step_errors=sc["errors"])
-    rechecks = [r for r in (modal_check(p, ds, out, **kw), actuator_check(p, ds, out, **kw))
-                if r is not None]
+    found = rechecks(p, ds, dict(zip(checks, got[1:1 + len(checks)])), out, dt=dt,
+                     failures=failed, step_errors=sc["errors"])
     tm["rechecks_s"] = time.perf_counter() - t5
-    return dict(ds=ds, failed=failed, sc=sc, rechecks=rechecks, timings=tm)
+    rows = None
+    if sensitivity_seeds is not None:
+        t6 = time.perf_counter()
+        rows = sensitivity(p, speeds, out, workers, progress, dt, sensitivity_seeds,
+                           scheduler=scheduler, datasets=got[1 + len(checks):])
+        tm["sensitivity_s"] = time.perf_counter() - t6
+    return dict(ds=ds, failed=failed, sc=sc, rechecks=found, sens=rows, timings=tm)
 
 
 def _second_design(second, tuned: prm.Parameters, out: Path, seed_list: list[int],
@@ -556,14 +488,11 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
         timings["tuning_s"] = time.perf_counter() - t0
         run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
         early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
-        zn = _design_runs(tuned, out, seed_list, **run_kw)
-        ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
-        timings.update(zn["timings"])
-        t2 = time.perf_counter()
         sens_seeds = seed_list[:SENSITIVITY_SEEDS]
-        sens = sensitivity(tuned, SENSITIVITY_SPEEDS[bool(quick)], out, workers, progress, dt,
-                           sens_seeds, scheduler=scheduler)
-        timings["sensitivity_s"] = time.perf_counter() - t2
+        zn = _design_runs(tuned, out, seed_list, sensitivity_seeds=sens_seeds, **run_kw)
+        ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
+        sens = zn["sens"]
+        timings.update(zn["timings"])
         entry, ds2 = (None, None) if second is None else _second_design(
             second, tuned, out, seed_list, run_kw, timings, early)
     finally:
@@ -572,7 +501,8 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
                 child.cancel()
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
-        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"])), tmp)
+        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"])),
+                                          tmp, parallel=True)
         if entry is not None:
             figs += [pdz.fig_designs(ds, ds2, tmp)] + entry["figures"]
     verdicts = claim_verdicts(ds, params.magnet.nominal_gap_m, sens, failures=failed,

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -169,30 +170,44 @@ def _converged(values: dict, why: dict) -> dict:
     return q
 
 
-def step_size_check(params, speeds, dt: float, model=None) -> list[dict]:
+def _step_run(model, speed: float, aero: bool, dt: float) -> tuple:
+    """One run of the step-size check: ``(values, None)``, the :data:`STEP_QUANTITIES` of a
+    completed run (:func:`_reached`), or ``(None, failure)`` (:func:`_failure`)."""
+    s, err = _run(model, speed, aero, dt)
+    if err is not None:
+        return None, _failure("step-size check", speed, aero, dt, err)
+    return {q: _reached(getattr(s, q, None)) for q in STEP_QUANTITIES}, None
+
+
+def step_size_check(params, speeds, dt: float, model=None, parallel: bool = True) -> list[dict]:
     """The study's quantities at dt, dt/2, dt/4 (dt in s), aero on and off, at each speed
     (km/h): one row per (speed, aero), aero on first, with ``speed_kmh``, ``aero`` (bool),
     ``failed`` (the runs that did not complete) and for each of :data:`STEP_QUANTITIES`
     (m/s^2, m) the values, the extrapolation, the relative errors and the observed order
-    (:func:`_converged`). ``model``: ``Model(params)`` if already built."""
+    (:func:`_converged`). ``model``: ``Model(params)`` if already built. ``parallel``: the
+    runs are shared with a forked process, the finest steps first
+    (:func:`~maglev_ctrl.design.jobs.run_jobs`: the same numbers as one by one here)."""
+    from ..design.jobs import Job, run_jobs
     from ..physics.model import Model
 
     model = Model(params) if model is None else model
+    cases = [(float(v), aero, d) for v in speeds for aero in (True, False) for d in DIVS]
+    got = run_jobs([Job("", [(c, partial(_step_run, model, c[0], c[1], dt / c[2]))])
+                    for c in sorted(cases, key=lambda c: (-c[2], c[0]))], parallel=parallel)
     rows = []
     for v in speeds:
         for aero in (True, False):
-            summaries, why, failed = {}, {}, []
+            values, why, failed = {}, {}, []
             for d in DIVS:
-                s, err = _run(model, v, aero, dt / d)
-                summaries[d] = s
-                if err is not None:
-                    failed.append(_failure("step-size check", v, aero, dt / d, err))
-                    t = failed[-1]["time_s"]
-                    why[d] = type(err).__name__ + ("" if t is None else f" at t = {t:.4g} s")
+                values[d], fail = got[(float(v), aero, d)]
+                if fail is not None:
+                    failed.append(fail)
+                    t = fail["time_s"]
+                    why[d] = fail["status"] + ("" if t is None else f" at t = {t:.4g} s")
             row = dict(speed_kmh=float(v), aero=aero, failed=failed)
             for q in STEP_QUANTITIES:
-                row[q] = _converged({d: None if summaries[d] is None else
-                                     _reached(getattr(summaries[d], q, None)) for d in DIVS}, why)
+                row[q] = _converged({d: None if values[d] is None else values[d][q]
+                                     for d in DIVS}, why)
             rows.append(row)
     return rows
 

@@ -10,6 +10,7 @@ folder it passes.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from ..physics.parameters import NOT_IN_PAPER
@@ -133,8 +134,10 @@ def _fig_aero_ratio(ratios: dict, variants: list, folder: Path, note: str = "") 
     return save_figure(fig, folder, "fig_aero_ratio.png")
 
 
-def write_figures(data: dict, folder: Path) -> list[str]:
-    """Figs. 5-7 and the aero ratio into ``folder``; returns their file names.
+def write_figures(data: dict, folder: Path, parallel: bool = False) -> list[str]:
+    """Figs. 5-7 and the aero ratio into ``folder``; returns their file names. ``parallel``
+    (the study's): drawn by this process and a forked one
+    (:func:`~maglev_ctrl.design.jobs.run_jobs`: the same files); without, all here.
 
     ``data`` (from :mod:`~maglev_ctrl.studies.paper`): ``irregularity`` (Fig. 5: ``x``,
     ``r`` m, ``supports`` m, ``seed``, ``rms`` m, ``omega`` rad/m, ``psd_sampled`` and
@@ -147,19 +150,24 @@ def write_figures(data: dict, folder: Path) -> list[str]:
     check's :func:`~maglev_ctrl.studies.paper_checks.step_errors`, (quantity, aero) ->
     entry with the relative ``error`` or None): Figs. 6-7 and the ratio state them.
     """
-    names = [_fig5_irregularity(data["irregularity"], folder)]
+    from ..design.jobs import Job, run_jobs
+
+    draw = [partial(_fig5_irregularity, data["irregularity"], folder)]
     step = data.get("step")
     for var, name, title, ylabel in (
             ("a_v_max", "fig6_av_max.png", "Fig. 6: car-body a_v,max (eq 15) vs speed",
              "a_v,max (m/s^2)"),
             ("a_mid_max_departure", "fig7_a_mid_max.png",
              "Fig. 7: departure-girder midspan a_max vs speed", "a_max (m/s^2)")):
-        names.append(_fig_vs_speed(data["curves"][var], data["excitations"], name, title,
-                                   ylabel, folder, data.get("failed"),
-                                   note=_step_note(step, (var, "any"))))
-    names.append(_fig_aero_ratio(data["ratios"], data["variants"], folder, note=_step_note(
-        step, ("a_v_max", "ratio"), ("a_mid_max_departure", "ratio"))))
-    return names
+        draw.append(partial(_fig_vs_speed, data["curves"][var], data["excitations"], name,
+                            title, ylabel, folder, data.get("failed"),
+                            note=_step_note(step, (var, "any"))))
+    draw.append(partial(_fig_aero_ratio, data["ratios"], data["variants"], folder,
+                        note=_step_note(step, ("a_v_max", "ratio"),
+                                        ("a_mid_max_departure", "ratio"))))
+    # drawn by this process and a forked one (the same files), the same order of names
+    got = run_jobs([Job("", [(i, f)]) for i, f in enumerate(draw)], parallel=parallel)
+    return [got[i] for i in range(len(draw))]
 
 
 # ---- report.md ----------------------------------------------------------------------------------
@@ -412,9 +420,12 @@ def _failed(failed: list[dict]) -> list[str]:
 
 
 def _time(timings: dict) -> list[str]:
-    note = (" The robust design ran in a second process beside the Z-N design's runs (its "
-            "own time above); the study waited for it only as long as \"robust design wait\"."
-            if "robust_design_wait_s" in timings else "")
+    note = (" \"Sweeps\" is every run of a design's main sweep, re-checks and sensitivity, "
+            "made in one batch; \"rechecks\" and \"sensitivity\" are their evaluation."
+            if "sweeps_s" in timings else "")
+    note += (" The robust design ran in a second process beside the Z-N design's runs (its "
+             "own time above); the study waited for it only as long as \"robust design wait\"."
+             if "robust_design_wait_s" in timings else "")
     return ["## Time\n",
             ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in timings.items())
             + "." + note + "\n"]

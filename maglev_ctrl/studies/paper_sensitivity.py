@@ -32,7 +32,7 @@ from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_verdicts import _aero_ratio
 
-__all__ = ["VARIANTS", "variant_table", "variant_params", "sensitivity"]
+__all__ = ["VARIANTS", "variant_table", "variant_params", "sensitivity_sweeps", "sensitivity"]
 
 #: the table variants: key -> (folder under ``sensitivity/``, label in the report)
 VARIANTS = {
@@ -80,27 +80,39 @@ def variant_params(params: prm.Parameters, out: Path, key: str) -> prm.Parameter
     return params.replace(**{"aero.table": str(csv.resolve())})
 
 
+def sensitivity_sweeps(params: prm.Parameters, speeds, out: Path, seeds: list[int] | None = None,
+                       variants=tuple(VARIANTS)) -> list:
+    """The sweeps of :func:`sensitivity` (:class:`~maglev_ctrl.studies.sweep.Sweep`, one per
+    key of ``variants``, in ``out/sensitivity/<folder>``; each variant's table is written
+    there now): ``speeds`` (km/h), aero on and off, ``seeds`` (None: the parameters' own)."""
+    from .sweep import Sweep
+
+    seeds = [int(params.irregularity.seed)] if seeds is None else list(seeds)
+    return [Sweep(variant_params(params, out, key), speeds, ("on", "off"), seeds,
+                  out / "sensitivity" / VARIANTS[key][0]) for key in variants]
+
+
 def sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress, dt: float,
                 seeds: list[int] | None = None, *, scheduler: str | None = None,
-                variants=tuple(VARIANTS)) -> list[dict]:
+                variants=tuple(VARIANTS), datasets=None) -> list[dict]:
     """Claim 3 under the table ``variants`` (keys of :data:`VARIANTS`) at ``speeds`` (km/h),
     on ``seeds`` (None: the parameters' own seed), each sweep in ``out/sensitivity/<folder>``
-    (on ``workers`` processes or the Dask ``scheduler``). One dict per variant: its name
+    (:func:`sensitivity_sweeps`, on ``workers`` processes or the Dask ``scheduler``; or their
+    ``datasets`` when already run, in that order). One dict per variant: its name
     (``variant``), ``key``, speeds (km/h), the aero-on / aero-off a_v,max ratios (mean of
     the per-seed paired ratios; NaN where every seed failed), their mean at >= 600 km/h
     (the per-seed band means, failed seeds left out) with its interval (``ci_600_700``),
     ``seeds`` and ``failed`` (its failed runs, see
     :func:`~maglev_ctrl.studies.paper_checks.sweep_failures`)."""
-    from .sweep import run_sweep
+    from .sweep import run_sweeps
 
+    if datasets is None:
+        datasets = run_sweeps(sensitivity_sweeps(params, speeds, out, seeds, variants),
+                              workers=workers, scheduler=scheduler, progress=progress)
     seeds = [int(params.irregularity.seed)] if seeds is None else list(seeds)
     rows = []
-    for key in variants:
+    for key, ds in zip(variants, datasets, strict=True):
         folder, name = VARIANTS[key]
-        p = variant_params(params, out, key)
-        ds = run_sweep(p, speeds, aero=("on", "off"), seeds=seeds,
-                       out=out / "sensitivity" / folder, workers=workers,
-                       scheduler=scheduler, progress=progress)
         ratio = _aero_ratio(ds, "a_v_max")
         top = ens.interval(ens.band_samples(ens.paired_ratio(ds, "a_v_max"), 600.0, 700.01))
         rows.append(dict(variant=name, key=key, speeds_kmh=ratio.speed_kmh.values.tolist(),

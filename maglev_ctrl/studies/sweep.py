@@ -75,7 +75,7 @@ from . import sweep_exec, sweep_store
 from .sweep_exec import SweepError
 from .sweep_store import RESPONSES, STATUS_CODES
 
-__all__ = ["run_sweep", "params_hash", "check_scheduler", "STATUS_CODES", "RESPONSES",
+__all__ = ["run_sweep", "run_sweeps", "Sweep", "params_hash", "check_scheduler", "STATUS_CODES", "RESPONSES",
            "SweepError"]
 
 _GAIN_KEYS = ("kp", "ki", "gap_gain", "gap_rate_gain", "kd")
@@ -293,19 +293,84 @@ def run_sweep(params, speeds_kmh, *, aero=("on", "off"), seeds=None, out="out/sw
     Raises ParameterError for bad input (before any file is written; its ``argument`` names
     the argument), SweepError if runs raised unexpected errors (the others are saved).
     """
+    return run_sweeps([Sweep(params, speeds_kmh, aero, seeds, out, gains)], workers=workers,
+                      scheduler=scheduler, progress=progress, start_method=start_method)[0]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """One sweep of :func:`run_sweeps`: :func:`run_sweep`'s arguments of the same names."""
+
+    params: object
+    speeds_kmh: object
+    aero: object = ("on", "off")
+    seeds: object = None
+    out: object = "out/sweep"
+    gains: dict | None = None
+
+
+def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_method=None) -> list:
+    """Several sweeps (:class:`Sweep`: parameters, grid, folder) through one executor; each
+    writes exactly the files :func:`run_sweep` writes for it, and the list of their Datasets
+    is returned in order. All their runs go to one pool (or cluster) as one list, longest
+    first, so no worker waits at the end of one sweep for the next to start, and a pool is
+    started once. Every input of every sweep is checked before any run; two sweeps may not
+    share a folder. ``workers``, ``scheduler``, ``progress``, ``start_method``: as for
+    :func:`run_sweep` (one progress bar for all the runs)."""
     t_start = time.perf_counter()
-    plan = _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start_method)
-    check_sweep(params, [t.speed_kmh for t in plan.tasks], workers=plan.workers)  # before work
+    sweeps = list(sweeps)
+    plans = [_plan(w.params, w.speeds_kmh, w.aero, w.seeds, w.out, workers, scheduler, w.gains,
+                   start_method) for w in sweeps]
+    folders = [p.out.resolve() for p in plans]
+    if len(set(folders)) != len(folders):
+        raise ParameterError("out: two sweeps of one batch share a folder", argument="out")
+    for plan in plans:
+        check_sweep(plan.params, [t.speed_kmh for t in plan.tasks], workers=plan.workers)
+    batch = _batch(plans, workers, scheduler, start_method)
     client, own_client, address = None, False, None
-    if plan.kind == "dask" and plan.tasks:          # connect before anything is written
+    if batch.kind == "dask" and batch.tasks:        # connect before anything is written
         client, own_client = sweep_exec.dask_client(scheduler)
         address = getattr(getattr(client, "scheduler", None), "address", None) or str(scheduler)
-        plan.workers = len(client.scheduler_info().get("workers", {})) or None
+        batch.workers = len(client.scheduler_info().get("workers", {})) or None
+    for plan in plans:
+        plan.kind, plan.workers, plan.start_method = batch.kind, batch.workers, batch.method
     try:
-        return _execute(plan, client, address, progress, t_start)
+        return _execute(plans, batch, client, address, progress, t_start)
     finally:
         if own_client:
             client.close()
+
+
+@dataclass
+class _Batch:
+    """The runs of one or more plans, as one executor sees them."""
+
+    tasks: list           # every plan's tasks, each (hash, key) once, longest first
+    kind: str             # "serial" | "process-pool" | "dask"
+    workers: int | None
+    method: str | None
+
+
+def _batch(plans: list, workers, scheduler, start_method) -> _Batch:
+    """The plans' tasks as one list, longest first (a run computed for two plans of the same
+    parameters is one task), and the executor for them (as :func:`_plan` chooses it)."""
+    tasks, seen = [], set()
+    for plan in plans:
+        for t in plan.tasks:
+            k = (t.params_hash, sweep_store.key(t.speed_kmh, t.aero, t.seed))
+            if k not in seen:
+                seen.add(k)
+                tasks.append(t)
+    tasks.sort(key=lambda t: (t.speed_kmh, t.aero != "on", t.seed))
+    n_workers, method = _check_workers(workers, scheduler), None
+    if scheduler is not None:
+        kind = "dask"
+    elif n_workers == 1 or len(tasks) <= 1:
+        kind, n_workers = "serial", 1
+    else:
+        kind, n_workers = "process-pool", min(n_workers, len(tasks))
+        method = start_method or sweep_exec.start_method()
+    return _Batch(tasks, kind, n_workers, method)
 
 
 def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start_method) -> _Plan:
@@ -347,15 +412,23 @@ def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start
 
 
 class _Progress:
-    """Writes each finished run, counts, and drives the tqdm bar."""
+    """Writes each finished run into every plan that asked for it, counts, and drives the
+    tqdm bar (one for the batch)."""
 
-    def __init__(self, plan: _Plan, show: bool):
-        self.plan, self.show = plan, show
-        self.computed: list[dict] = []
-        self.errors: list[tuple] = []
+    def __init__(self, plans: list, n_tasks: int, show: bool):
+        self.plans, self.n_tasks, self.show = plans, n_tasks, show
+        self.computed: list[list[dict]] = [[] for _ in plans]
+        self.errors: list[list[tuple]] = [[] for _ in plans]
         self.n_failed = 0
-        self.t_write = 0.0          # s spent writing files in this process
+        self.t_write = [0.0] * len(plans)     # s spent writing each plan's files here
         self.bar = None
+        # (params hash, key) -> the plans computing that run
+        self.wanted: dict = {}
+        for i, plan in enumerate(plans):
+            for t in plan.tasks:
+                k = (t.params_hash, sweep_store.key(t.speed_kmh, t.aero, t.seed))
+                self.wanted.setdefault(k, []).append(i)
+        self.n_reused = sum(len(p.reused) for p in plans)
 
     def started(self):
         """Called once the workers exist. tqdm's monitor thread is switched off: it would
@@ -364,24 +437,30 @@ class _Progress:
         from tqdm import tqdm
 
         tqdm.monitor_interval = 0
-        self.bar = tqdm(total=len(self.plan.tasks), desc="sweep", unit="run",
+        self.bar = tqdm(total=self.n_tasks, desc="sweep", unit="run",
                         disable=not self.show, dynamic_ncols=True, mininterval=0.5,
                         file=sys.stderr)
-        self.bar.set_postfix(failed=0, reused=len(self.plan.reused), refresh=False)
+        self.bar.set_postfix(failed=0, reused=self.n_reused, refresh=False)
+
+    def _plans_of(self, params_hash: str, speed: float, aero: str, seed: int) -> list[int]:
+        return self.wanted.get((params_hash, sweep_store.key(speed, aero, seed)), [])
 
     def result(self, rec: dict):
         rec = sweep_store.clean(rec)
-        t0 = time.perf_counter()
-        key = sweep_store.save_record(self.plan.runs_dir, rec)
-        self.t_write += time.perf_counter() - t0
-        self.computed.append(rec)
-        self.plan.done[key] = rec
+        for i in self._plans_of(rec["params_hash"], rec["speed_kmh"], rec["aero"], rec["seed"]):
+            plan = self.plans[i]
+            t0 = time.perf_counter()
+            key = sweep_store.save_record(plan.runs_dir, rec)
+            self.t_write[i] += time.perf_counter() - t0
+            self.computed[i].append(rec)
+            plan.done[key] = rec
         self.n_failed += rec["status"] != "ok"
-        self.bar.set_postfix(failed=self.n_failed, reused=len(self.plan.reused), refresh=False)
+        self.bar.set_postfix(failed=self.n_failed, reused=self.n_reused, refresh=False)
         self.bar.update(1)
 
     def error(self, task, exc: BaseException):
-        self.errors.append((task, exc))
+        for i in self._plans_of(task.params_hash, task.speed_kmh, task.aero, task.seed):
+            self.errors[i].append((task, exc))
         self.bar.update(1)
 
     def close(self):
@@ -389,63 +468,79 @@ class _Progress:
             self.bar.close()
 
 
-def _prebuild(plan: _Plan) -> float:
-    """With a forked pool, build and compile the model once here (every forked worker
+def _prebuild(batch: _Batch) -> float:
+    """With a forked pool, build and compile the first run's model here (every forked worker
     inherits it and the step); the build time, s (0 otherwise)."""
-    if plan.kind != "process-pool" or plan.start_method != "fork":
+    if batch.kind != "process-pool" or batch.method != "fork":
         return 0.0
     try:
-        first = plan.params.replace(**{"irregularity.seed": plan.tasks[0].seed})
-        return sweep_exec.model_for(first)[1]
+        first = batch.tasks[0]
+        return sweep_exec.model_for(first.params.replace(
+            **{"irregularity.seed": first.seed}))[1]
     except MaglevError:
         return 0.0                                  # each run records it
 
 
-def _execute(plan: _Plan, client, address, progress: bool, t_start: float):
-    """Run the plan's tasks, save each record, then write ``sweep.nc`` and ``summary.json``."""
-    pr = _Progress(plan, progress)
-    t0 = time.perf_counter()
-    plan.runs_dir.mkdir(parents=True, exist_ok=True)
-    sweep_store.write_params(plan.out, plan.params)
-    pr.t_write += time.perf_counter() - t0
-    t_build = _prebuild(plan)
+def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_start: float):
+    """Run the batch's tasks, save each record, then write each plan's ``sweep.nc`` and
+    ``summary.json``; SweepError (after the others are written) for a plan whose runs raised
+    unexpected errors."""
+    pr = _Progress(plans, len(batch.tasks), progress)
+    for i, plan in enumerate(plans):
+        t0 = time.perf_counter()
+        plan.runs_dir.mkdir(parents=True, exist_ok=True)
+        sweep_store.write_params(plan.out, plan.params)
+        pr.t_write[i] += time.perf_counter() - t0
+    t_build = _prebuild(batch)
     try:
-        sweep_exec.execute(plan.kind, plan.tasks, pr.result, pr.error, pr.started,
-                           workers=plan.workers, method=plan.start_method, client=client)
+        sweep_exec.execute(batch.kind, batch.tasks, pr.result, pr.error, pr.started,
+                           workers=batch.workers, method=batch.method, client=client)
     finally:
         pr.close()
-    if pr.errors:
-        task, exc = pr.errors[0]
+    out, failed = [], None
+    for i, plan in enumerate(plans):
+        if pr.errors[i]:
+            failed = failed or (plan, i)
+            continue
+        ds = sweep_store.dataset(plan.done, plan.speeds, plan.aeros, plan.seeds, plan.hash,
+                                 plan.params)
+        t0 = time.perf_counter()
+        write_netcdf(plan.out / "sweep.nc", ds)
+        pr.t_write[i] += time.perf_counter() - t0
+        together = [str(p.out) for p in plans] if len(plans) > 1 else None
+        write_json(plan.out / "summary.json",
+                   _summary(plan, pr, i, address, t_build if i == 0 else 0.0, t_start, together))
+        out.append(ds)
+    if failed is not None:
+        plan, i = failed
+        task, exc = pr.errors[i][0]
         raise SweepError(
-            f"{len(pr.errors)} of {len(plan.tasks)} runs raised an unexpected error (first: "
+            f"{len(pr.errors[i])} of {len(plan.tasks)} runs raised an unexpected error (first: "
             f"{task.speed_kmh:g} km/h, aero {task.aero}, seed {task.seed}: {type(exc).__name__}: "
-            f"{' '.join(str(exc).split())[:300]}); {len(pr.computed)} finished runs are saved "
+            f"{' '.join(str(exc).split())[:300]}); {len(pr.computed[i])} finished runs are saved "
             f"in '{plan.runs_dir}': run the same command again to retry the rest")
-
-    ds = sweep_store.dataset(plan.done, plan.speeds, plan.aeros, plan.seeds, plan.hash,
-                             plan.params)
-    t0 = time.perf_counter()
-    write_netcdf(plan.out / "sweep.nc", ds)
-    pr.t_write += time.perf_counter() - t0
-    write_json(plan.out / "summary.json", _summary(plan, pr, address, t_build, t_start))
-    return ds
+    return out
 
 
-def _summary(plan: _Plan, pr: _Progress, address, t_build: float, t_start: float) -> dict:
-    """The content of ``summary.json``: counts, failed runs, times (s), executor, grid."""
+def _summary(plan: _Plan, pr: _Progress, i: int, address, t_build: float, t_start: float,
+             together: list | None = None) -> dict:
+    """The content of ``summary.json``: counts, failed runs, times (s), executor, grid;
+    ``run_with``: the folders of the sweeps run in one batch with this one (their wall time
+    is the batch's), absent for a sweep run alone."""
     records = [plan.done[k] for k in plan.grid]
     failed = [dict(speed_kmh=r["speed_kmh"], aero=r["aero"], seed=r["seed"], status=r["status"],
                    reason=r["reason"]) for r in records if r["status"] != "ok"]
-    t_build += sum(r.get("model_build_s") or 0.0 for r in pr.computed)
+    computed = pr.computed[i]
+    t_build += sum(r.get("model_build_s") or 0.0 for r in computed)
     wall = time.perf_counter() - t_start
-    n = len(pr.computed)
+    n = len(computed)
     return dict(
         n_runs=len(plan.grid), n_failed=len(failed), n_computed=n, n_reused=len(plan.reused),
         failed=failed, wall_time_s=wall, runs_per_second=n / wall if wall > 0 else None,
         time_split=dict(
             model_build_s=t_build,
-            runs_s=sum(r.get("wall_time_s") or 0.0 for r in pr.computed),
-            writing_s=pr.t_write,
+            runs_s=sum(r.get("wall_time_s") or 0.0 for r in computed),
+            writing_s=pr.t_write[i],
             note="model_build_s and runs_s are summed over the workers (which run in "
                  "parallel); writing_s is the collecting process's (run files, params.toml, "
                  "sweep.nc)"),
@@ -453,4 +548,5 @@ def _summary(plan: _Plan, pr: _Progress, address, t_build: float, t_start: float
                       scheduler=address),
         speeds_kmh=plan.speeds, aero=plan.aeros, seeds=plan.seeds, gains=plan.gains,
         params_hash=plan.hash, status_codes=STATUS_CODES,
+        **({"run_with": [f for f in together if f != str(plan.out)]} if together else {}),
     )
