@@ -61,6 +61,8 @@ _API = {
     "write_tuning_sheet": ("design.tuning_report", "write"),
     # studies
     "run_sweep": ("studies.sweep", "run_sweep"),
+    "run_sweeps": ("studies.sweep", "run_sweeps"),
+    "Sweep": ("studies.sweep", "Sweep"),
     "SweepError": ("studies.sweep", "SweepError"),
     "paper_study": ("studies.paper", "paper_study"),
     "StudyResult": ("studies.paper", "StudyResult"),

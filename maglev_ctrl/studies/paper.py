@@ -43,7 +43,7 @@ from ..errors import MaglevError
 from ..files import atomic_folder, write_json, write_netcdf, write_text
 from ..physics import irregularity as irr
 from ..physics import parameters as prm
-from ..physics.model import require_one_gain_set
+from ..physics.model import Model, require_one_gain_set
 from . import paper_checks as chk
 from . import paper_ensemble as ens
 from .paper_checks import step_size_check
@@ -82,28 +82,42 @@ def study_seeds(params: prm.Parameters, seeds) -> list[int]:
 
 # ---- the other computations -------------------------------------------------------------------
 
-def _irregularity_data(model, params: prm.Parameters) -> dict:
-    """Fig. 5's numbers: the profile under the vehicle's path (x m, r m, its rms m after the
-    taper) and its PSD (m^2/(rad/m), Welch, mean of seeds 1-20: profiles on the grid, in a
-    forked child) against eq 14 over the spectrum's band (Omega rad/m)."""
+def start_irregularity_data(model, params: prm.Parameters):
+    """Start computing Fig. 5's numbers (:func:`irregularity_data`): the profile under the
+    vehicle's path and the PSDs of seeds 1-20, on the grid, in a forked child that begins at
+    once (the study starts it before the tuning, beside its imports); returns the
+    :class:`~maglev_ctrl.design.jobs.Running` (its ``finish()`` computes what the child did
+    not)."""
+    from ..design.jobs import Job, start_jobs
+
+    ir, g = params.irregularity, params.guideway
+    x0, x1, n = model.x_front_start, g.n_spans * g.span_length_m, 8001
+    route = functools.partial(model.rail_irregularity_grid, x0, (x1 - x0) / (n - 1), n)
+    return start_jobs([Job(tasks=[("r", lambda: route()[0])])]
+                      + [Job(tasks=[(seed, functools.partial(_welch_of, ir, seed))])
+                         for seed in range(1, 21)], background=True)
+
+
+def _welch_of(ir, seed: int):
+    """Welch PSD (rad/m, m^2/(rad/m)) of seed ``seed``'s untapered profile, 2500 m at 0.25 m."""
     from scipy.signal import welch
 
-    from ..design.jobs import Job, run_jobs
+    dx = 0.25
+    plain = prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0})
+    r = irr.on_grid(plain, -1e9, 0.0, dx, 10_000, slope=False)[0]    # x = 0 .. 2500 m
+    return welch(r, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
 
+
+def irregularity_data(model, params: prm.Parameters, running=None) -> dict:
+    """Fig. 5's numbers: the profile under the vehicle's path (x m, r m, its rms m after the
+    taper) and its PSD (m^2/(rad/m), Welch, mean of seeds 1-20) against eq 14 over the
+    spectrum's band (Omega rad/m); ``running``: :func:`start_irregularity_data` of the same
+    rail, if started (else computed here, shared with a forked child)."""
     ir = params.irregularity
     g = params.guideway
     x0, x1, n = model.x_front_start, g.n_spans * g.span_length_m, 8001
     x = np.linspace(x0, x1, n)
-    dx = 0.25
-
-    def welch_of(seed):
-        plain = prm.Irregularity(**{**ir.__dict__, "seed": seed, "taper_m": 0.0})
-        r = irr.on_grid(plain, -1e9, 0.0, dx, 10_000, slope=False)[0]    # x = 0 .. 2500 m
-        return welch(r, fs=2 * np.pi / dx, nperseg=4096, detrend=False)
-
-    route = functools.partial(model.rail_irregularity_grid, x0, (x1 - x0) / (n - 1), n)
-    got = run_jobs([Job(tasks=[("r", lambda: route()[0])])]
-                   + [Job(tasks=[(seed, functools.partial(welch_of, seed))]) for seed in range(1, 21)])
+    got = (running or start_irregularity_data(model, params)).finish()
     r, om = got["r"], got[1][0]
     dens = [got[seed][1] for seed in range(1, 21)]
     band = (om >= 2 * np.pi / ir.wavelength_max_m) & (om <= 2 * np.pi / ir.wavelength_min_m)
@@ -120,7 +134,6 @@ def excitation_speeds(params: prm.Parameters, lo_kmh: float, hi_kmh: float,
     passing ``k v / L = f_n`` for k = 1 ... ``harmonics``, for the odd modes (the even ones
     have a node at midspan, where Fig. 7 measures)."""
     from ..design.over_girder import girder_modes
-    from ..physics.model import Model
 
     d, L = params.vehicle.magnet_spacing_m, params.guideway.span_length_m
     out = []
@@ -179,7 +192,7 @@ def comfort_and_actuator(ds: xr.Dataset, speeds_kmh=(100.0, 300.0, 500.0, 700.0)
 
 
 def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],
-                 failed: list[dict] = (), step: tuple | None = None) -> dict:
+                 failed: list[dict] = (), step: tuple | None = None, fig5=None) -> dict:
     """Everything the figures draw (see :func:`~maglev_ctrl.studies.paper_report.write_figures`):
     Fig. 5's profile and PSD, the curves of Figs. 6-7 (the ensemble mean and 5-95 % band
     over the seeds, :func:`~maglev_ctrl.studies.paper_ensemble.spread`: speed km/h, m/s^2,
@@ -187,15 +200,15 @@ def _figure_data(ds: xr.Dataset, params: prm.Parameters, sens: list[dict],
     (:func:`excitation_speeds`), the aero-on / aero-off ratios (the same statistics of the
     per-seed paired ratios), the table variants and the speeds of the failed runs
     (``failed``: aero -> km/h; they are left out of the statistics); ``step``: (the time
-    step s, the step-size check's ``errors``) the figures state, if given."""
-    from ..physics.model import Model
+    step s, the step-size check's ``errors``) the figures state, if given; ``fig5``: Fig.
+    5's numbers started early (:func:`start_irregularity_data`), if so."""
 
     model = Model(params)
     responses = ("a_v_max", "a_mid_max_departure")
     curves = {var: {aero: ens.spread(ds[var].sel(aero=aero)) for aero in ("off", "on")}
               for var in responses}
     ratios = {var: ens.spread(ens.paired_ratio(ds, var)) for var in responses}
-    return dict(irregularity=_irregularity_data(model, params), curves=curves, ratios=ratios,
+    return dict(irregularity=irregularity_data(model, params, fig5), curves=curves, ratios=ratios,
                 excitations=[e for e in excitation_speeds(params, 100.0, 700.0)
                              if e["kind"] == "magnet passing" and e["k"] <= 3],
                 variants=[(s["variant"], s["speeds_kmh"], s["ratios"]) for s in sens],
@@ -256,7 +269,6 @@ def _step_checks(tuned: prm.Parameters, ds: xr.Dataset, failed: list[dict], spee
     """The step-size check at ``speeds`` (km/h; a speed whose run fails at dt is replaced by
     the highest completed speed below it), the contacts of ``failed`` re-run at dt/2, the
     step errors and the step flag (:mod:`~maglev_ctrl.studies.paper_checks`)."""
-    from ..physics.model import Model
 
     model = Model(tuned)
     steps = step_size_check(tuned, speeds, dt, model=model)
@@ -304,26 +316,34 @@ def _first_seed_checks(tuned: prm.Parameters, ds: xr.Dataset, failed: list[dict]
     return sc
 
 
-def tabulate_seeds(params: prm.Parameters, seeds) -> None:
+def tabulate_seeds(params: prm.Parameters, seeds, running=None) -> None:
     """Tabulate the rail profile of each seed in this process (``physics.irregularity.
-    tabulated``) before the sweeps: the worker processes forked by every sweep of the study
-    (main, sensitivity, re-checks, second design) inherit the tables instead of computing
-    each seed's again (0.06-0.1 s a seed for the preset, on the grid), shared with a forked
-    child (:func:`~maglev_ctrl.design.jobs.run_jobs`): the same tables, in half the time."""
-    from ..design.jobs import Job, run_jobs
-    from ..physics.model import Model
-
-    args = [Model(params.replace(**{"irregularity.seed": int(s)})).rail_table_args()
-            for s in seeds]
-    tables = run_jobs([Job(tasks=[(i, functools.partial(irr.HermiteProfile, *a))])
-                       for i, a in enumerate(args)])
+    tabulated``) before the sweeps: the worker processes forked by the study's sweeps
+    inherit the tables instead of computing each seed's again (0.06-0.1 s a seed for the
+    preset, on the grid), shared with a forked child (:func:`start_tables`); ``running``:
+    :func:`start_tables` of the same rail and seeds, if started."""
+    args, running = running or start_tables(params, seeds)
+    tables = running.finish()
     for i, a in enumerate(args):
         irr.tabulated(*a, table=tables[i])
 
 
+def start_tables(params: prm.Parameters, seeds) -> tuple:
+    """Start tabulating the seeds' rail profiles in a forked child that begins at once (the
+    study starts it before the tuning); returns ``(the tables' arguments, the Running)`` for
+    :func:`tabulate_seeds`. The tables depend on the rail and the geometry only, not on the
+    gains the tuning sets."""
+    from ..design.jobs import Job, start_jobs
+
+    args = [Model(params.replace(**{"irregularity.seed": int(s)})).rail_table_args()
+            for s in seeds]
+    return args, start_jobs([Job(tasks=[(i, functools.partial(irr.HermiteProfile, *a))])
+                             for i, a in enumerate(args)], background=True)
+
+
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
                  workers, scheduler, progress, part: str = "sweep",
-                 sensitivity_seeds: list[int] | None = None) -> dict:
+                 sensitivity_seeds: list[int] | None = None, tables=None) -> dict:
     """One design's runs, in one batch (:func:`~maglev_ctrl.studies.sweep.run_sweeps`): the
     main sweep (100-700 km/h, every 5 km/h, 100 with ``quick``; aero on and off;
     ``seed_list``) into ``out/sweep_runs`` and ``out/sweep.nc``, the modal / actuator
@@ -333,11 +353,11 @@ def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: b
     and the sensitivity. Returns ``ds``, ``failed``, ``sc`` (:func:`_step_checks`),
     ``rechecks``, ``sens`` (None without ``sensitivity_seeds``) and ``timings`` (s:
     ``sweeps_s``, every run of the batch; the step-size check; the re-checks' and the
-    sensitivity's evaluation)."""
+    sensitivity's evaluation). ``tables``: :func:`start_tables` of these seeds, if started."""
     from .sweep import Sweep, run_sweeps
 
     tm, t1 = {}, time.perf_counter()
-    tabulate_seeds(p, seed_list)
+    tabulate_seeds(p, seed_list, tables)
     main = Sweep(p, np.arange(100.0, 700.01, 100.0 if quick else 5.0), ("on", "off"), seed_list,
                  out / "sweep_runs")
     checks = recheck_sweeps(p, out, quick)
@@ -483,26 +503,34 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     params, dt, step_choice = _study_step(params, dt)
     ahead, early = compile_ahead(study_variants(params, out)), None   # steps beside the tuning
+    # the seeds' rail tables and Fig. 5's numbers in forked children, beside the tuning's
+    # imports (neither depends on the gains)
+    tables = start_tables(params, seed_list)
+    fig5 = start_irregularity_data(Model(params), params)
     try:
         tuning, tuned = _tune(params, out, quick)
         timings["tuning_s"] = time.perf_counter() - t0
         run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
         early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
         sens_seeds = seed_list[:SENSITIVITY_SEEDS]
-        zn = _design_runs(tuned, out, seed_list, sensitivity_seeds=sens_seeds, **run_kw)
+        zn = _design_runs(tuned, out, seed_list, sensitivity_seeds=sens_seeds, tables=tables,
+                          **run_kw)
         ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
         sens = zn["sens"]
         timings.update(zn["timings"])
         entry, ds2 = (None, None) if second is None else _second_design(
             second, tuned, out, seed_list, run_kw, timings, early)
+    except BaseException:
+        fig5.cancel()
+        raise
     finally:
-        for child in (early, ahead):
+        for child in (early, ahead, tables[1]):
             if child is not None:
                 child.cancel()
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
-        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"])),
-                                          tmp, parallel=True)
+        figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"]),
+                                                       fig5), tmp, parallel=True)
         if entry is not None:
             figs += [pdz.fig_designs(ds, ds2, tmp)] + entry["figures"]
     verdicts = claim_verdicts(ds, params.magnet.nominal_gap_m, sens, failures=failed,
