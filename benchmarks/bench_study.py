@@ -49,13 +49,19 @@ def run_once(package_root: Path, mode: str, out: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(package_root))
     loop = machine_speed()
     t0 = time.perf_counter()
+    # run outside the checkout: ``python -m`` puts the working folder first on the path
     proc = subprocess.run([sys.executable, "-m", "maglev_ctrl", "study", "paper",
                            *MODES[mode], "--out", str(out)], env=env, capture_output=True,
-                          text=True)
+                          text=True, cwd=out.parent)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"the study failed ({package_root}): {proc.stderr.strip()[-500:]}")
     timings = json.loads((out / "verdicts.json").read_text())["timings"]
+    import_check = subprocess.run([sys.executable, "-c", "import maglev_ctrl; print("
+                                   "maglev_ctrl.__file__)"], env=env, capture_output=True,
+                                  text=True, cwd=out.parent).stdout.strip()
+    if not import_check.startswith(str(package_root)):
+        raise SystemExit(f"{package_root}: the study ran {import_check} instead")
     return dict(wall=wall, clock=timings["total_s"], loop=loop, timings=timings)
 
 

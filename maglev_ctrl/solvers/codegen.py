@@ -4,7 +4,9 @@
 system C compiler (``cc``/``gcc``, ``-O2``) into a shared library kept in a cache folder
 keyed by a hash of the generated source, and loads it back with ``casadi.external``. The
 compiled Function computes the same numbers as the virtual machine (checked by
-``tests/test_codegen.py``), about twice as fast for the Newmark step.
+``tests/test_codegen.py``), about twice as fast for the Newmark step. Processes that need
+the same library at the same time (a study's compile-ahead child and its sweep's workers)
+compile it once: the others wait on a lock file beside it, then load it.
 
 Environment: ``MAGLEV_CTRL_COMPILE=0`` turns compilation off (the virtual machine is used);
 ``MAGLEV_CTRL_CACHE`` sets the cache folder (default ``~/.cache/maglev_ctrl``). When no
@@ -20,6 +22,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
 import casadi as ca
@@ -76,12 +79,9 @@ def compiled(fun: ca.Function) -> ca.Function:
         if not lib.exists():
             try:
                 folder.mkdir(parents=True, exist_ok=True)
-                out = Path(tmp) / "lib.so"
-                subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(src), "-lm"],
-                               check=True, capture_output=True, timeout=600)
-                part = folder / f".{lib.name}.{os.getpid()}.tmp"
-                shutil.copyfile(out, part)
-                os.replace(part, lib)        # atomic: concurrent builders agree
+                with _build_lock(folder / f".{lib.name}.lock"):
+                    if not lib.exists():     # another process may have built it meanwhile
+                        _build(cc, src, Path(tmp) / "lib.so", lib)
             except (OSError, subprocess.SubprocessError) as exc:
                 if not _warned:
                     warnings.warn(f"compiling {fun.name()} failed ({exc}); using the CasADi "
@@ -91,3 +91,33 @@ def compiled(fun: ca.Function) -> ca.Function:
     ext = ca.external(fun.name(), str(lib))
     _loaded[key] = ext
     return ext
+
+
+def _build(cc: str, src: Path, out: Path, lib: Path) -> None:
+    """Compile ``src`` into ``out`` and move it to ``lib`` atomically."""
+    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(src), "-lm"],
+                   check=True, capture_output=True, timeout=600)
+    part = lib.parent / f".{lib.name}.{os.getpid()}.tmp"
+    shutil.copyfile(out, part)
+    os.replace(part, lib)                    # atomic: a reader sees all of it or nothing
+
+
+@contextmanager
+def _build_lock(path: Path):
+    """An exclusive lock on ``path`` while one process compiles a library: the others that
+    need it at the same time (a study's compile-ahead child, a sweep's workers) wait for it
+    instead of running gcc on the same source again. The kernel releases it when its holder
+    exits, killed or not. No lock where ``fcntl`` is missing (each process compiles; the
+    atomic move keeps the result consistent)."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
