@@ -262,6 +262,31 @@ def test_sweeps_of_a_batch_may_not_share_a_folder(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+def test_workers_yield_to_work_beside_them(tmp_path):
+    """run_sweeps(nice=N): each pool worker lowers its priority by N (what the paper study
+    asks while its robust design runs beside the Z-N runs); N out of 0..19 is refused."""
+    import multiprocessing as mp
+
+    from maglev_ctrl.errors import ParameterError
+    from maglev_ctrl.studies import sweep_exec
+    from maglev_ctrl.studies.sweep import Sweep, run_sweeps
+
+    def child(q):
+        sweep_exec.worker_init(os.getppid(), nice=7)
+        q.put(os.nice(0))
+
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=child, args=(q,))
+    p.start()
+    assert q.get(timeout=60) == os.nice(0) + 7
+    p.join(timeout=60)
+    with pytest.raises(ParameterError, match="nice") as err:
+        run_sweeps([Sweep(loads(SHORT), [300.0], out=tmp_path / "x")], nice=25,
+                   progress=False)
+    assert err.value.argument == "nice" and not (tmp_path / "x").exists()
+
+
 # ---- bad input --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("args, word", [

@@ -57,6 +57,11 @@ __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "b
            "status_names", "step_size_check", "DEFAULT_SEEDS",
            "SENSITIVITY_SEEDS", "study_seeds"]
 
+#: how much the Z-N sweep's workers lower their priority while the robust design runs beside
+#: them (os.nice): the design, one process, gets a core of its own and ends when the sweep
+#: does, instead of leaving a core idle while the study waits for it
+BESIDE_NICE = 10
+
 #: irregularity seeds of the main sweep by default
 DEFAULT_SEEDS = 8
 #: seeds of the aerodynamic-table sensitivity sweeps (the first of the study's)
@@ -343,7 +348,8 @@ def start_tables(params: prm.Parameters, seeds) -> tuple:
 
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
                  workers, scheduler, progress, part: str = "sweep",
-                 sensitivity_seeds: list[int] | None = None, tables=None) -> dict:
+                 sensitivity_seeds: list[int] | None = None, tables=None,
+                 beside: bool = False) -> dict:
     """One design's runs, in one batch (:func:`~maglev_ctrl.studies.sweep.run_sweeps`): the
     main sweep (100-700 km/h, every 5 km/h, 100 with ``quick``; aero on and off;
     ``seed_list``) into ``out/sweep_runs`` and ``out/sweep.nc``, the modal / actuator
@@ -353,7 +359,9 @@ def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: b
     and the sensitivity. Returns ``ds``, ``failed``, ``sc`` (:func:`_step_checks`),
     ``rechecks``, ``sens`` (None without ``sensitivity_seeds``) and ``timings`` (s:
     ``sweeps_s``, every run of the batch; the step-size check; the re-checks' and the
-    sensitivity's evaluation). ``tables``: :func:`start_tables` of these seeds, if started."""
+    sensitivity's evaluation). ``tables``: :func:`start_tables` of these seeds, if started;
+    ``beside``: the robust design runs beside these runs, on a core of its own (the sweep's
+    workers yield to it: it decides when the robust design's sweep can start)."""
     from .sweep import Sweep, run_sweeps
 
     tm, t1 = {}, time.perf_counter()
@@ -365,7 +373,7 @@ def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: b
     sens = [] if sensitivity_seeds is None else sensitivity_sweeps(p, speeds, out,
                                                                    sensitivity_seeds)
     got = run_sweeps([main, *checks.values(), *sens], workers=workers, scheduler=scheduler,
-                     progress=progress)
+                     progress=progress, nice=BESIDE_NICE if beside else 0)
     ds = got[0]
     failed = chk.sweep_failures(ds, out / "sweep_runs", part, dt)
     tm["sweeps_s"] = time.perf_counter() - t1
@@ -514,7 +522,7 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
         early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
         sens_seeds = seed_list[:SENSITIVITY_SEEDS]
         zn = _design_runs(tuned, out, seed_list, sensitivity_seeds=sens_seeds, tables=tables,
-                          **run_kw)
+                          beside=early is not None and early.child is not None, **run_kw)
         ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
         sens = zn["sens"]
         timings.update(zn["timings"])

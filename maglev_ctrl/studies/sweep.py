@@ -309,14 +309,20 @@ class Sweep:
     gains: dict | None = None
 
 
-def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_method=None) -> list:
+def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_method=None,
+               nice: int = 0) -> list:
     """Several sweeps (:class:`Sweep`: parameters, grid, folder) through one executor; each
     writes exactly the files :func:`run_sweep` writes for it, and the list of their Datasets
     is returned in order. All their runs go to one pool (or cluster) as one list, longest
     first, so no worker waits at the end of one sweep for the next to start, and a pool is
     started once. Every input of every sweep is checked before any run; two sweeps may not
     share a folder. ``workers``, ``scheduler``, ``progress``, ``start_method``: as for
-    :func:`run_sweep` (one progress bar for all the runs)."""
+    :func:`run_sweep` (one progress bar for all the runs). ``nice`` (0-19): the local
+    pool's workers lower their priority by that much, so that work running beside the
+    sweep on the same cores (the paper study's robust design) goes first."""
+    if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+        raise ParameterError(f"nice = {nice!r}: must be an integer from 0 to 19",
+                             argument="nice")
     t_start = time.perf_counter()
     sweeps = list(sweeps)
     plans = [_plan(w.params, w.speeds_kmh, w.aero, w.seeds, w.out, workers, scheduler, w.gains,
@@ -335,7 +341,7 @@ def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_met
     for plan in plans:
         plan.kind, plan.workers, plan.start_method = batch.kind, batch.workers, batch.method
     try:
-        return _execute(plans, batch, client, address, progress, t_start)
+        return _execute(plans, batch, client, address, progress, t_start, nice)
     finally:
         if own_client:
             client.close()
@@ -481,7 +487,8 @@ def _prebuild(batch: _Batch) -> float:
         return 0.0                                  # each run records it
 
 
-def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_start: float):
+def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_start: float,
+             nice: int = 0):
     """Run the batch's tasks, save each record, then write each plan's ``sweep.nc`` and
     ``summary.json``; SweepError (after the others are written) for a plan whose runs raised
     unexpected errors."""
@@ -494,7 +501,8 @@ def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_star
     t_build = _prebuild(batch)
     try:
         sweep_exec.execute(batch.kind, batch.tasks, pr.result, pr.error, pr.started,
-                           workers=batch.workers, method=batch.method, client=client)
+                           workers=batch.workers, method=batch.method, client=client,
+                           nice=nice)
     finally:
         pr.close()
     out, failed = [], None

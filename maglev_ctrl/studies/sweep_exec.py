@@ -191,7 +191,7 @@ def _pool_result(fut):
                          "run the same command again to compute the rest") from None
 
 
-def worker_init(owner: int, via_server: bool = False) -> None:
+def worker_init(owner: int, via_server: bool = False, nice: int = 0) -> None:
     """Initializer of every local pool worker (fork, spawn or forkserver).
 
     The worker ignores SIGINT (a Ctrl-C reaches the whole process group; the parent stops
@@ -201,7 +201,11 @@ def worker_init(owner: int, via_server: bool = False) -> None:
     thread that ends the worker when its parent PID changes or ``owner`` is gone (checked
     every :data:`_PARENT_POLL_S` s). ``via_server``: the worker is a child of the fork
     server (forkserver), which outlives ``owner`` while workers hold its pipe, so only the
-    thread's check of ``owner`` applies. A worker whose owner is already gone exits."""
+    thread's check of ``owner`` applies. A worker whose owner is already gone exits.
+    ``nice``: the worker lowers its scheduling priority by that much (``os.nice``; where
+    there is none, nothing), so that work beside the sweep goes first."""
+    if nice and hasattr(os, "nice"):
+        os.nice(nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
@@ -263,13 +267,13 @@ def _stop_pool(pool) -> None:
             p.join(1.0)
 
 
-def _local_pool(tasks, workers, method, on_result, on_error, started) -> None:
+def _local_pool(tasks, workers, method, on_result, on_error, started, nice: int = 0) -> None:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
                                initializer=worker_init,
-                               initargs=(os.getpid(), method == "forkserver"))
+                               initargs=(os.getpid(), method == "forkserver", nice))
     try:
         futures = {pool.submit(run_task, t): t for t in tasks}   # processes start here
         started()
@@ -465,7 +469,7 @@ def _dask(tasks, client, on_result, on_error, started) -> None:
 
 
 def execute(kind: str, tasks: list, on_result, on_error, started, *, workers=None,
-            method=None, client=None) -> None:
+            method=None, client=None, nice: int = 0) -> None:
     """Make every run of ``tasks`` (longest first) with the executor ``kind``.
 
     Parameters
@@ -478,6 +482,7 @@ def execute(kind: str, tasks: list, on_result, on_error, started, *, workers=Non
     workers : processes of the local pool
     method : its start method (``fork`` / ``spawn`` / ``forkserver``)
     client : the ``distributed.Client`` for ``"dask"``
+    nice : the local pool's workers lower their priority by this much (:func:`worker_init`)
     """
     if not tasks or kind == "serial":
         started()
@@ -485,4 +490,4 @@ def execute(kind: str, tasks: list, on_result, on_error, started, *, workers=Non
     elif kind == "dask":
         _dask(tasks, client, on_result, on_error, started)
     else:
-        _local_pool(tasks, workers, method, on_result, on_error, started)
+        _local_pool(tasks, workers, method, on_result, on_error, started, nice)
