@@ -20,9 +20,12 @@ re-checked with one more girder mode and with a real amplifier. A run that fails
 reported (which run, why, when) in ``report.md`` and ``verdicts.json``; a verdict that
 needs it, or whose margin is smaller than the step error of its figures, is undetermined.
 
-This module owns the study (:func:`paper_study`, :class:`StudyResult`), the
-aerodynamic-table sensitivity, the re-checks and the numbers the figures show. The
-verdicts are :mod:`~maglev_ctrl.studies.paper_verdicts`'s, the step-size check, the failed
+This module owns the study (:func:`paper_study`, :class:`StudyResult`) and the numbers
+the figures show; the aerodynamic-table sensitivity is
+:mod:`~maglev_ctrl.studies.paper_sensitivity`'s, the re-checks
+:mod:`~maglev_ctrl.studies.paper_rechecks`', and a design's sweeps run in one batch
+(:func:`~maglev_ctrl.studies.sweep.run_sweeps`). The verdicts are
+:mod:`~maglev_ctrl.studies.paper_verdicts`'s, the step-size check, the failed
 runs and the step flag :mod:`~maglev_ctrl.studies.paper_checks`';
 :mod:`~maglev_ctrl.studies.paper_report` renders them (``report.md``, Figs. 5-7 and the
 aero ratio); every file is written atomically through :mod:`maglev_ctrl.files`.

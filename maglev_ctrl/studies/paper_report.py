@@ -539,8 +539,8 @@ def report_markdown(*, params, tuned, tuning, speeds, verdicts, bands, steps, se
     quick : the coarse grid was run
     dt : time step, s
     peaks : Fig. 7's peaks (:func:`~maglev_ctrl.studies.paper.fig7_peaks`)
-    rechecks : the claims re-checked (:func:`~maglev_ctrl.studies.paper.modal_check`,
-        :func:`~maglev_ctrl.studies.paper.actuator_check`)
+    rechecks : the claims re-checked (:func:`~maglev_ctrl.studies.paper_rechecks.modal_check`,
+        :func:`~maglev_ctrl.studies.paper_rechecks.actuator_check`)
     comfort : ride comfort and actuator rows (:func:`~maglev_ctrl.studies.paper.comfort_and_actuator`)
     step_ratios : the step-size check's aero-on / aero-off ratio rows
     step_flag : :func:`~maglev_ctrl.studies.paper_checks.step_flag` (the flagged paragraph at

@@ -253,8 +253,8 @@ class _Plan:
     grid: list            # every key, in dataset order
     reused: list          # keys found saved at the start
     tasks: list           # what is computed, longest first
-    kind: str             # "serial" | "process-pool" | "dask"
-    workers: int | None
+    kind: str | None      # the batch's executor (set by run_sweeps): "serial" |
+    workers: int | None   # "process-pool" | "dask", its workers and start method
     start_method: str | None
 
     @property
@@ -330,9 +330,9 @@ def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_met
     folders = [p.out.resolve() for p in plans]
     if len(set(folders)) != len(folders):
         raise ParameterError("out: two sweeps of one batch share a folder", argument="out")
-    for plan in plans:
-        check_sweep(plan.params, [t.speed_kmh for t in plan.tasks], workers=plan.workers)
     batch = _batch(plans, workers, scheduler, start_method)
+    for plan in plans:
+        check_sweep(plan.params, [t.speed_kmh for t in plan.tasks], workers=batch.workers)
     client, own_client, address = None, False, None
     if batch.kind == "dask" and batch.tasks:        # connect before anything is written
         client, own_client = sweep_exec.dask_client(scheduler)
@@ -359,7 +359,9 @@ class _Batch:
 
 def _batch(plans: list, workers, scheduler, start_method) -> _Batch:
     """The plans' tasks as one list, longest first (a run computed for two plans of the same
-    parameters is one task), and the executor for them (as :func:`_plan` chooses it)."""
+    parameters is one task), and the executor for them: a Dask cluster with a scheduler, this
+    process for one worker or one task, else a local pool of at most one worker a task
+    (fork where safe, :func:`~maglev_ctrl.studies.sweep_exec.start_method`)."""
     tasks, seen = [], set()
     for plan in plans:
         for t in plan.tasks:
@@ -405,16 +407,9 @@ def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start
     # longest first: a crossing's duration ~ 1/speed; aero on takes a little longer
     todo = sorted((k for k in grid if k not in done), key=lambda k: (k[0], k[1] != "on", k[2]))
     tasks = [sweep_exec.Task(params, k[0], k[1], k[2], gains, h) for k in todo]
-    method = None
-    if scheduler is not None:
-        kind = "dask"
-    elif n_workers == 1 or len(tasks) <= 1:
-        kind, n_workers = "serial", 1
-    else:
-        kind, n_workers = "process-pool", min(n_workers, len(tasks))
-        method = start_method or sweep_exec.start_method()
-    return _Plan(params, speeds, aeros, seed_list, gains, out, h, done, grid, reused, tasks, kind,
-                 n_workers, method)
+    # the executor is the batch's (:func:`_batch`), set by run_sweeps
+    return _Plan(params, speeds, aeros, seed_list, gains, out, h, done, grid, reused, tasks,
+                 None, n_workers, None)
 
 
 class _Progress:
