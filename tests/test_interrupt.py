@@ -78,7 +78,9 @@ def test_sigint_on_a_terminal_exits_130_and_keeps_the_partial_run(tmp_path, inte
     code, out, lines, sent = _interrupt_on_a_terminal(
         ["simulate", "--params", "p.toml", "--speed", speed, "--dt", dt, "--integrator",
          integrator, "--out", "o"], tmp_path)
-    assert sent is not None and sent < 90, "no progress bar appeared"
+    # what the command printed, should it end before its bar shows (seen twice on a loaded
+    # machine, not reproduced in 20 tries since: the message says why next time)
+    assert sent is not None and sent < 90, f"no progress bar appeared (exit {code}): {lines[-6:]}"
     assert code == 130, (code, lines)
     assert lines[-1] == "maglev-ctrl: interrupted (SIGINT)", lines
     assert not any("Traceback" in ln or "error" in ln or "IDA_" in ln for ln in lines), lines
