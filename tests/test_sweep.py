@@ -249,6 +249,37 @@ def test_sweeps_of_the_same_parameters_share_their_runs(tmp_path):
     assert ra == rb
 
 
+def test_unexpected_error_in_one_sweep_of_a_batch(tmp_path, monkeypatch):
+    """A run of one sweep of a batch raises an unexpected error: the other sweep is written
+    whole, the failing one keeps its finished runs, SweepError names it; a rerun of the batch
+    computes only that run."""
+    import maglev_ctrl.solvers.simulate as integrate
+    from maglev_ctrl.studies.sweep import Sweep, SweepError, run_sweeps
+
+    real = integrate.simulate
+    base = loads(SHORT)
+    other = base.replace(**{"controller.gap_gain": 1.2 * base.controller.gap_gain})
+
+    def flaky(model, speed_kmh, **kw):
+        if speed_kmh == 400.0 and kw.get("aero") and model.params.controller.gap_gain == \
+                other.controller.gap_gain:
+            raise RuntimeError("disk full")
+        return real(model, speed_kmh, **kw)
+
+    monkeypatch.setattr(integrate, "simulate", flaky)
+    sweeps = [Sweep(base, [300.0, 400.0], out=tmp_path / "a"),
+              Sweep(other, [300.0, 400.0], out=tmp_path / "b")]
+    with pytest.raises(SweepError, match=r"1 of 4 runs .*400 km/h, aero on.*'.*b/runs'"):
+        run_sweeps(sweeps, workers=1, progress=False)
+    assert (tmp_path / "a" / "sweep.nc").exists() and not (tmp_path / "b" / "sweep.nc").exists()
+    assert len(list((tmp_path / "b" / "runs").glob("v*.json"))) == 3
+    monkeypatch.setattr(integrate, "simulate", real)
+    run_sweeps(sweeps, workers=1, progress=False)
+    counts = [json.loads((tmp_path / f / "summary.json").read_text())["n_computed"]
+              for f in ("a", "b")]
+    assert counts == [0, 1]
+
+
 def test_sweeps_of_a_batch_may_not_share_a_folder(tmp_path, capsys):
     from maglev_ctrl.errors import ParameterError
     from maglev_ctrl.studies.sweep import Sweep, run_sweeps
