@@ -474,6 +474,41 @@ def _ensemble_summary(ds: xr.Dataset, seeds: list[int], sens_seeds: list[int]) -
                              "contacts re-run at dt/2": "the failed run's own seed"})
 
 
+def _tune_and_run(params: prm.Parameters, out: Path, seed_list: list[int], second,
+                  run_kw: dict, timings: dict, t0: float) -> tuple:
+    """The tuning, the Z-N design's runs (:func:`_design_runs`, with the sensitivity) and the
+    second design's (:func:`_second_design`), with what the study starts beside them in
+    forked children: the steps compiled ahead, the seeds' rail tables and Fig. 5's numbers
+    (at the start, beside the tuning's imports; neither depends on the gains) and the robust
+    design (beside the Z-N runs). Stage times go into ``timings`` (``t0``: the study's
+    start). Returns the Tuning, the tuned parameters, the Z-N runs, the second design's
+    entry and sweep (None, None without one) and Fig. 5's :class:`~maglev_ctrl.design.jobs.
+    Running` (to finish at the figures; cancelled here if anything fails)."""
+    from . import paper_designs as pdz
+
+    ahead, early = compile_ahead(study_variants(params, out)), None   # steps beside the tuning
+    tables = start_tables(params, seed_list)
+    fig5 = start_irregularity_data(Model(params), params)
+    try:
+        tuning, tuned = _tune(params, out, run_kw["quick"])
+        timings["tuning_s"] = time.perf_counter() - t0
+        early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
+        zn = _design_runs(tuned, out, seed_list, sensitivity_seeds=seed_list[:SENSITIVITY_SEEDS],
+                          tables=tables, beside=early is not None and early.child is not None,
+                          **run_kw)
+        timings.update(zn["timings"])
+        entry, ds2 = (None, None) if second is None else _second_design(
+            second, tuned, out, seed_list, run_kw, timings, early)
+    except BaseException:
+        fig5.cancel()
+        raise
+    finally:
+        for child in (early, ahead, tables[1]):
+            if child is not None:
+                child.cancel()
+    return tuning, tuned, zn, entry, ds2, fig5
+
+
 def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
                 dt: float | None = None, workers: int | None = None,
                 scheduler: str | None = None, progress: bool = True,
@@ -513,31 +548,11 @@ def paper_study(params: prm.Parameters, out: str | Path, *, quick: bool = False,
     out, timings, t0 = Path(out), {}, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     params, dt, step_choice = _study_step(params, dt)
-    ahead, early = compile_ahead(study_variants(params, out)), None   # steps beside the tuning
-    # the seeds' rail tables and Fig. 5's numbers in forked children, beside the tuning's
-    # imports (neither depends on the gains)
-    tables = start_tables(params, seed_list)
-    fig5 = start_irregularity_data(Model(params), params)
-    try:
-        tuning, tuned = _tune(params, out, quick)
-        timings["tuning_s"] = time.perf_counter() - t0
-        run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
-        early = pdz.start_design(second, tuned, out)     # the robust design beside the Z-N runs
-        sens_seeds = seed_list[:SENSITIVITY_SEEDS]
-        zn = _design_runs(tuned, out, seed_list, sensitivity_seeds=sens_seeds, tables=tables,
-                          beside=early is not None and early.child is not None, **run_kw)
-        ds, failed, sc, rechecks = zn["ds"], zn["failed"], zn["sc"], zn["rechecks"]
-        sens = zn["sens"]
-        timings.update(zn["timings"])
-        entry, ds2 = (None, None) if second is None else _second_design(
-            second, tuned, out, seed_list, run_kw, timings, early)
-    except BaseException:
-        fig5.cancel()
-        raise
-    finally:
-        for child in (early, ahead, tables[1]):
-            if child is not None:
-                child.cancel()
+    run_kw = dict(quick=quick, dt=dt, workers=workers, scheduler=scheduler, progress=progress)
+    tuning, tuned, zn, entry, ds2, fig5 = _tune_and_run(params, out, seed_list, second, run_kw,
+                                                        timings, t0)
+    ds, failed, sc, rechecks, sens = (zn[k] for k in ("ds", "failed", "sc", "rechecks", "sens"))
+    sens_seeds = seed_list[:SENSITIVITY_SEEDS]
     t4 = time.perf_counter()
     with atomic_folder(out) as tmp:
         figs = paper_report.write_figures(_figure_data(ds, tuned, sens, failed, (dt, sc["errors"]),
