@@ -278,3 +278,23 @@ def test_disabled_irregularity_is_zero():
     assert np.all(hr == 0.0) and np.all(hd == 0.0)
     gr, gd = on_grid(ir, 0.0, -100.0, 0.6, 1001)
     assert np.all(gr == 0.0) and np.all(gd == 0.0)
+
+
+def test_a_second_design_finds_the_seeds_tables(monkeypatch):
+    """The paper study tabulates its seeds' rail profiles once per process: a second
+    design's start_tables (another controller, the same rail) finds them and starts
+    nothing; a seed not held yet is tabulated."""
+    from maglev_ctrl.physics import irregularity as irr
+    from maglev_ctrl.studies.paper import start_tables, tabulate_seeds
+
+    monkeypatch.setattr(irr, "_tables", irr.OrderedDict())
+    p = paper().replace(**{"guideway.n_spans": 2})
+    tabulate_seeds(p, [3, 4])
+    assert len(irr._tables) == 2
+    other = p.replace(**{"controller.kp": 2.0 * p.controller.kp})
+    args, running = start_tables(other, [3, 4])
+    assert args == [] and running.child is None
+    args, running = start_tables(other, [3, 5])
+    assert len(args) == 1 and args[0][0] is not None
+    tabulate_seeds(other, [3, 5], (args, running))
+    assert len(irr._tables) == 3

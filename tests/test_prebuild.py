@@ -25,7 +25,8 @@ from conftest import SHORT
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import loads
 from maglev_ctrl.solvers import codegen
-from maglev_ctrl.solvers.newmark import newmark_for, structural_key
+from maglev_ctrl.physics.structure import structural_key
+from maglev_ctrl.solvers.newmark import newmark_for
 from maglev_ctrl.studies.paper_sensitivity import VARIANTS
 from maglev_ctrl.studies.prebuild import (
     actuator_variant,

@@ -299,7 +299,7 @@ class Responses:
     defective ``A`` keeps the direct solves, :attr:`direct`)."""
 
     def __init__(self, dp: DesignPlant):
-        self.dp, self.K = dp, dp.K
+        self.K = dp.K
         self.modal = ModalResponse(dp.A, dp.B, np.vstack([dp.Ce0, dp.Ch, dp.Cdh]))
         self.direct = self.modal.direct
 

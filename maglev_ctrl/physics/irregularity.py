@@ -16,6 +16,7 @@ Everything is drawn from ``numpy.random.default_rng(seed)``: same seed, same pro
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from collections import OrderedDict
@@ -27,7 +28,7 @@ import numpy as np
 from .parameters import Irregularity
 
 __all__ = ["psd", "Components", "sample", "profile_function", "on_grid", "evaluate",
-           "HermiteProfile", "tabulated"]
+           "HermiteProfile", "tabulated", "is_tabulated"]
 
 
 def psd(omega, ir: Irregularity):
@@ -72,15 +73,15 @@ def profile_function(ir: Irregularity, x_start: float) -> ca.Function:
     c = sample(ir)
     om = ca.DM(c.omega)
     raw = ca.dot(ca.DM(c.amplitude), ca.cos(om * x + ca.DM(c.phase)))
-    r = _taper(x, ir, x_start) * raw
+    r = _taper(x, ir.taper_m, x_start) * raw
     return ca.Function("rail_irregularity", [x], [r, ca.jacobian(r, x)], ["x"], ["r", "drdx"])
 
 
-def _taper(x, ir: Irregularity, x_start: float):
+def _taper(x, taper_m: float, x_start: float):
     """The ramp w(x) of the module docstring (SX): a C1 smoothstep over ``taper_m`` from
     ``x_start``, or a step there for ``taper_m = 0``."""
-    if ir.taper_m > 0:
-        s = ca.fmin(ca.fmax((x - x_start) / ir.taper_m, 0.0), 1.0)
+    if taper_m > 0:
+        s = ca.fmin(ca.fmax((x - x_start) / taper_m, 0.0), 1.0)
         return s * s * (3.0 - 2.0 * s)  # C1 smoothstep
     return ca.if_else(x >= x_start, 1.0, 0.0)
 
@@ -119,14 +120,21 @@ def on_grid(ir: Irregularity, x_start: float, x0: float, h: float, n: int,
         if slope:
             draw -= (c.amplitude[k] * c.omega[k]) * t.imag
     raw = raw.T.ravel()[:n]
-    xs = ca.SX.sym("x")
-    w = _taper(xs, ir, x_start)
     w, dw = (np.asarray(a).ravel() for a in
-             ca.Function("taper", [xs], [w, ca.jacobian(w, xs)])(x[None, :]))
+             _taper_function(float(ir.taper_m), float(x_start))(x[None, :]))
     if not slope:
         return w * raw, None
     draw = draw.T.ravel()[:n]
     return w * raw, dw * raw + w * draw
+
+
+@functools.lru_cache(maxsize=64)
+def _taper_function(taper_m: float, x_start: float) -> ca.Function:
+    """``taper(x) -> (w, dw/dx)`` of :func:`_taper`, built once per ramp (``on_grid`` is
+    called once per seed's table and for each of Fig. 5's profiles)."""
+    xs = ca.SX.sym("x")
+    w = _taper(xs, taper_m, x_start)
+    return ca.Function("taper", [xs], [w, ca.jacobian(w, xs)])
 
 
 def evaluate(fun: ca.Function, x, slope: bool = True):
@@ -157,8 +165,7 @@ def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float, grid=N
     tabulation for the preset (:func:`on_grid`), two crossings at 700 km/h. ``table``: a ``HermiteProfile(fun,
     x_lo, x_hi, spacing, grid)`` made elsewhere (another process: the same numbers), kept as
     this profile's table; ``grid``: :class:`HermiteProfile`'s."""
-    key = (hashlib.sha1(fun.serialize().encode()).hexdigest(), float(x_lo), float(x_hi),
-           float(spacing))
+    key = _table_key(fun, x_lo, x_hi, spacing)
     if key in _tables:
         _tables.move_to_end(key)
         return _tables[key]
@@ -167,6 +174,18 @@ def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float, grid=N
     while len(_tables) > TABLES_KEPT:
         _tables.popitem(last=False)
     return table
+
+
+def _table_key(fun: ca.Function, x_lo: float, x_hi: float, spacing: float) -> tuple:
+    """:func:`tabulated`'s key: a hash of the serialised profile Function and the grid."""
+    return (hashlib.sha1(fun.serialize().encode()).hexdigest(), float(x_lo), float(x_hi),
+            float(spacing))
+
+
+def is_tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float, *_) -> bool:
+    """Whether this process holds :func:`tabulated`'s table of ``fun`` on that grid (the
+    extra arguments of :meth:`~maglev_ctrl.physics.model.Model.rail_table_args` ignored)."""
+    return _table_key(fun, x_lo, x_hi, spacing) in _tables
 
 
 class HermiteProfile:

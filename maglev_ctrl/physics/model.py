@@ -251,7 +251,7 @@ class Model:
 
     @cached_property
     def structural_key(self) -> str:
-        """:func:`~maglev_ctrl.physics.parameters.structural_key` of the parameters: models
+        """:func:`~maglev_ctrl.physics.structure.structural_key` of the parameters: models
         with the same key share one compiled Newmark step and, at the same run inputs, one
         trim."""
         return structural_key(self.params)

@@ -36,7 +36,7 @@ LU_GROWTH_MAX = 10.0
 #: the steps (s) at which :meth:`NewmarkIntegrator.elimination_growth` samples the matrix
 LU_SAMPLE_DT = (1e-4, 1e-3, 4e-3)
 
-__all__ = ["NewmarkIntegrator", "newmark_for", "structural_key", "model_rhs"]
+__all__ = ["NewmarkIntegrator", "newmark_for", "model_rhs"]
 
 
 class NewmarkIntegrator:
@@ -402,7 +402,8 @@ def model_forcing(model: Model, n_window: int | None = None) -> ca.Function:
     return ca.Function("vehicle_forcing", [u], [ca.vertcat(shapes(u[:2]), u[2:])], ["u"], ["f"])
 
 
-#: one integrator per model structure (:func:`structural_key`), shared across models
+#: one integrator per model structure (:attr:`~maglev_ctrl.physics.model.Model.structural_key`:
+#: speed, dt, gains and the irregularity reach the step as inputs), shared across models
 _shared: dict[str, NewmarkIntegrator] = {}
 
 
@@ -420,12 +421,3 @@ def newmark_for(model: Model) -> NewmarkIntegrator:
         return _shared[key]
 
     return model.cached("newmark", build)
-
-
-def structural_key(params) -> str:
-    """The parameters that shape the step Function (:func:`~maglev_ctrl.physics.structure.
-    structural_key`: speed, dt, gains and the irregularity reach the step as inputs; the
-    aerodynamic table by its contents)."""
-    from ..physics.structure import structural_key as key
-
-    return key(params)

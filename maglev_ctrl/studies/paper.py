@@ -337,14 +337,15 @@ def tabulate_seeds(params: prm.Parameters, seeds, running=None) -> None:
 
 
 def start_tables(params: prm.Parameters, seeds) -> tuple:
-    """Start tabulating the seeds' rail profiles in a forked child that begins at once (the
-    study starts it before the tuning); returns ``(the tables' arguments, the Running)`` for
-    :func:`tabulate_seeds`. The tables depend on the rail and the geometry only, not on the
-    gains the tuning sets."""
+    """Start tabulating the seeds' rail profiles this process does not hold yet in a forked
+    child that begins at once (the study starts it before the tuning); returns ``(the
+    tables' arguments, the Running)`` for :func:`tabulate_seeds`. The tables depend on the
+    rail and the geometry only, not on the gains the tuning sets."""
     from ..design.jobs import Job, start_jobs
 
     args = [Model(params.replace(**{"irregularity.seed": int(s)})).rail_table_args()
             for s in seeds]
+    args = [a for a in args if not irr.is_tabulated(*a)]     # a second design's: the first's
     return args, start_jobs([Job(tasks=[(i, functools.partial(irr.HermiteProfile, *a))])
                              for i, a in enumerate(args)], background=True)
 

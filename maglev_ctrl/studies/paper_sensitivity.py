@@ -109,7 +109,6 @@ def sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress, dt
     if datasets is None:
         datasets = run_sweeps(sensitivity_sweeps(params, speeds, out, seeds, variants),
                               workers=workers, scheduler=scheduler, progress=progress)
-    seeds = [int(params.irregularity.seed)] if seeds is None else list(seeds)
     rows = []
     for key, ds in zip(variants, datasets, strict=True):
         folder, name = VARIANTS[key]
@@ -117,7 +116,7 @@ def sensitivity(params: prm.Parameters, speeds, out: Path, workers, progress, dt
         top = ens.interval(ens.band_samples(ens.paired_ratio(ds, "a_v_max"), 600.0, 700.01))
         rows.append(dict(variant=name, key=key, speeds_kmh=ratio.speed_kmh.values.tolist(),
                          ratios=ratio.values.tolist(), ratio_600_700=top["mean"],
-                         ci_600_700=[top["lo"], top["hi"]], seeds=len(seeds),
+                         ci_600_700=[top["lo"], top["hi"]], seeds=ds.sizes["seed"],
                          failed=chk.sweep_failures(ds, out / "sensitivity" / folder,
                                                    f"sensitivity: {name}", dt)))
     return rows

@@ -252,7 +252,7 @@ class _Plan:
     done: dict            # key -> record, saved runs (grows as runs finish)
     grid: list            # every key, in dataset order
     reused: list          # keys found saved at the start
-    tasks: list           # what is computed, longest first
+    tasks: list           # what is computed (the batch orders them)
     kind: str | None      # the batch's executor (set by run_sweeps): "serial" |
     workers: int | None   # "process-pool" | "dask", its workers and start method
     start_method: str | None
@@ -324,13 +324,12 @@ def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_met
         raise ParameterError(f"nice = {nice!r}: must be an integer from 0 to 19",
                              argument="nice")
     t_start = time.perf_counter()
-    sweeps = list(sweeps)
-    plans = [_plan(w.params, w.speeds_kmh, w.aero, w.seeds, w.out, workers, scheduler, w.gains,
-                   start_method) for w in sweeps]
+    n_workers = _check_executor(workers, scheduler, start_method)
+    plans = [_plan(w.params, w.speeds_kmh, w.aero, w.seeds, w.out, w.gains) for w in sweeps]
     folders = [p.out.resolve() for p in plans]
     if len(set(folders)) != len(folders):
         raise ParameterError("out: two sweeps of one batch share a folder", argument="out")
-    batch = _batch(plans, workers, scheduler, start_method)
+    batch = _batch(plans, n_workers, scheduler, start_method)
     for plan in plans:
         check_sweep(plan.params, [t.speed_kmh for t in plan.tasks], workers=batch.workers)
     client, own_client, address = None, False, None
@@ -357,20 +356,33 @@ class _Batch:
     method: str | None
 
 
-def _batch(plans: list, workers, scheduler, start_method) -> _Batch:
+def _run_id(params_hash: str, speed_kmh: float, aero: str, seed: int) -> tuple:
+    """A run's identity across the sweeps of a batch: its parameters' hash and grid key."""
+    return params_hash, sweep_store.key(speed_kmh, aero, seed)
+
+
+def _check_executor(workers, scheduler, start_method) -> int | None:
+    """The executor's arguments (ParameterError, one line): the local pool's size (None
+    with a scheduler), the scheduler address's form, the start method."""
+    n_workers = _check_workers(workers, scheduler)
+    if scheduler is not None:
+        sweep_exec.scheduler_address(scheduler)     # its form; connected before any work
+    if start_method is not None and start_method not in ("fork", "spawn", "forkserver"):
+        raise ParameterError(f"start_method = {start_method!r}: choose fork, spawn or forkserver",
+                             argument="start_method")
+    return n_workers
+
+
+def _batch(plans: list, n_workers: int | None, scheduler, start_method) -> _Batch:
     """The plans' tasks as one list, longest first (a run computed for two plans of the same
     parameters is one task), and the executor for them: a Dask cluster with a scheduler, this
     process for one worker or one task, else a local pool of at most one worker a task
     (fork where safe, :func:`~maglev_ctrl.studies.sweep_exec.start_method`)."""
-    tasks, seen = [], set()
-    for plan in plans:
-        for t in plan.tasks:
-            k = (t.params_hash, sweep_store.key(t.speed_kmh, t.aero, t.seed))
-            if k not in seen:
-                seen.add(k)
-                tasks.append(t)
-    tasks.sort(key=lambda t: (t.speed_kmh, t.aero != "on", t.seed))
-    n_workers, method = _check_workers(workers, scheduler), None
+    unique = {_run_id(t.params_hash, t.speed_kmh, t.aero, t.seed): t     # one per run
+              for plan in plans for t in plan.tasks}
+    # longest first: a crossing's duration ~ 1/speed; aero on takes a little longer
+    tasks = sorted(unique.values(), key=lambda t: (t.speed_kmh, t.aero != "on", t.seed))
+    method = None
     if scheduler is not None:
         kind = "dask"
     elif n_workers == 1 or len(tasks) <= 1:
@@ -381,8 +393,8 @@ def _batch(plans: list, workers, scheduler, start_method) -> _Batch:
     return _Batch(tasks, kind, n_workers, method)
 
 
-def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start_method) -> _Plan:
-    """Check every input (ParameterError, one line) and find what is already saved."""
+def _plan(params, speeds_kmh, aero, seeds, out, gains) -> _Plan:
+    """Check a sweep's inputs (ParameterError, one line) and find what is already saved."""
     from ..physics.parameters import Parameters
 
     if not isinstance(params, Parameters):
@@ -392,24 +404,16 @@ def _plan(params, speeds_kmh, aero, seeds, out, workers, scheduler, gains, start
     aeros = _check_aero(aero)
     seed_list = _check_seeds(seeds, params)
     gains = _check_gains(gains)
-    n_workers = _check_workers(workers, scheduler)
-    if scheduler is not None:
-        sweep_exec.scheduler_address(scheduler)     # its form; connected before any work
-    if start_method is not None and start_method not in ("fork", "spawn", "forkserver"):
-        raise ParameterError(f"start_method = {start_method!r}: choose fork, spawn or forkserver",
-                             argument="start_method")
     out = _check_out(out)
     _check_params(params, seed_list, gains)
     h = params_hash(params, gains)
     done = sweep_store.existing_runs(out / "runs", h, out)
     grid = [sweep_store.key(v, a, s) for v in speeds for a in aeros for s in seed_list]
     reused = [k for k in grid if k in done]
-    # longest first: a crossing's duration ~ 1/speed; aero on takes a little longer
-    todo = sorted((k for k in grid if k not in done), key=lambda k: (k[0], k[1] != "on", k[2]))
-    tasks = [sweep_exec.Task(params, k[0], k[1], k[2], gains, h) for k in todo]
-    # the executor is the batch's (:func:`_batch`), set by run_sweeps
+    tasks = [sweep_exec.Task(params, *k, gains, h) for k in grid if k not in done]
+    # the executor and the order of the runs are the batch's (:func:`_batch`)
     return _Plan(params, speeds, aeros, seed_list, gains, out, h, done, grid, reused, tasks,
-                 None, n_workers, None)
+                 None, None, None)
 
 
 class _Progress:
@@ -427,8 +431,8 @@ class _Progress:
         self.wanted: dict = {}
         for i, plan in enumerate(plans):
             for t in plan.tasks:
-                k = (t.params_hash, sweep_store.key(t.speed_kmh, t.aero, t.seed))
-                self.wanted.setdefault(k, []).append(i)
+                self.wanted.setdefault(_run_id(t.params_hash, t.speed_kmh, t.aero, t.seed),
+                                       []).append(i)
         self.n_reused = sum(len(p.reused) for p in plans)
 
     def started(self):
@@ -444,7 +448,7 @@ class _Progress:
         self.bar.set_postfix(failed=0, reused=self.n_reused, refresh=False)
 
     def _plans_of(self, params_hash: str, speed: float, aero: str, seed: int) -> list[int]:
-        return self.wanted.get((params_hash, sweep_store.key(speed, aero, seed)), [])
+        return self.wanted.get(_run_id(params_hash, speed, aero, seed), [])
 
     def result(self, rec: dict):
         rec = sweep_store.clean(rec)
@@ -501,6 +505,7 @@ def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_star
     finally:
         pr.close()
     out, failed = [], None
+    together = [str(p.out) for p in plans] if len(plans) > 1 else None
     for i, plan in enumerate(plans):
         if pr.errors[i]:
             failed = failed or (plan, i)
@@ -510,7 +515,6 @@ def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_star
         t0 = time.perf_counter()
         write_netcdf(plan.out / "sweep.nc", ds)
         pr.t_write[i] += time.perf_counter() - t0
-        together = [str(p.out) for p in plans] if len(plans) > 1 else None
         write_json(plan.out / "summary.json",
                    _summary(plan, pr, i, address, t_build if i == 0 else 0.0, t_start, together))
         out.append(ds)
