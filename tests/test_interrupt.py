@@ -70,16 +70,18 @@ def _interrupt_on_a_terminal(args, cwd, timeout: float = 90.0):
     return code, out, [ln for ln in lines if ln], sent
 
 
+# the Newmark run steps 873k times (3-5 s): clearly longer than the delay after which a run's
+# bar shows (simulate.PROGRESS_DELAY_S, 2 s). At 2 km/h (436k steps, 2.0-2.5 s) it could end
+# before its bar showed, once the step no longer had to be built first (solvers.step_cache).
 @pytest.mark.parametrize("integrator, speed, dt", [
-    ("newmark", 2, 4e-4), pytest.param("idas", 100, 1e-3, marks=pytest.mark.slow)])
+    ("newmark", 1, 4e-4), pytest.param("idas", 100, 1e-3, marks=pytest.mark.slow)])
 def test_sigint_on_a_terminal_exits_130_and_keeps_the_partial_run(tmp_path, integrator,
                                                                   speed, dt):
     write(tmp_path / "p.toml", SHORT)
     code, out, lines, sent = _interrupt_on_a_terminal(
         ["simulate", "--params", "p.toml", "--speed", speed, "--dt", dt, "--integrator",
          integrator, "--out", "o"], tmp_path)
-    # what the command printed, should it end before its bar shows (seen twice on a loaded
-    # machine, not reproduced in 20 tries since: the message says why next time)
+    # what the command printed, should it end before its bar shows
     assert sent is not None and sent < 90, f"no progress bar appeared (exit {code}): {lines[-6:]}"
     assert code == 130, (code, lines)
     assert lines[-1] == "maglev-ctrl: interrupted (SIGINT)", lines

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compiled", "cache_dir", "enabled"]
+__all__ = ["compiled", "compiled_library", "load_library", "cache_dir", "enabled", "compiler"]
 
 _loaded: dict[str, ca.Function] = {}
 _warned = False
@@ -42,7 +42,8 @@ def enabled() -> bool:
     return os.environ.get("MAGLEV_CTRL_COMPILE", "1") != "0"
 
 
-def _compiler() -> str | None:
+def compiler() -> str | None:
+    """The C compiler compilation uses (``$CC``, ``cc`` or ``gcc``), or None."""
     for cc in (os.environ.get("CC"), "cc", "gcc"):
         if cc and shutil.which(cc):
             return cc
@@ -51,15 +52,21 @@ def _compiler() -> str | None:
 
 def compiled(fun: ca.Function) -> ca.Function:
     """``fun`` as a compiled external Function (same name, inputs and outputs)."""
+    return compiled_library(fun)[0]
+
+
+def compiled_library(fun: ca.Function) -> tuple[ca.Function, Path | None]:
+    """:func:`compiled` and the library it loaded (None where ``fun`` itself is returned:
+    compilation off, no compiler, or it failed)."""
     global _warned
     if not enabled():
-        return fun
-    cc = _compiler()
+        return fun, None
+    cc = compiler()
     if cc is None:
         if not _warned:
-            warnings.warn("no C compiler found: CasADi Functions run in the virtual machine", stacklevel=2)
+            warnings.warn("no C compiler found: CasADi Functions run in the virtual machine", stacklevel=3)
             _warned = True
-        return fun
+        return fun, None
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / f"{fun.name()}.c"
         gen = ca.CodeGenerator(src.name, {"with_header": False})
@@ -72,10 +79,10 @@ def compiled(fun: ca.Function) -> ca.Function:
             os.chdir(cwd)
         code = src.read_text()
         key = hashlib.sha256((code + cc).encode()).hexdigest()[:20]
-        if key in _loaded:
-            return _loaded[key]
         folder = cache_dir()
         lib = folder / f"{fun.name()}_{key}.so"
+        if str(lib) in _loaded:
+            return _loaded[str(lib)], lib
         if not lib.exists():
             try:
                 folder.mkdir(parents=True, exist_ok=True)
@@ -85,11 +92,17 @@ def compiled(fun: ca.Function) -> ca.Function:
             except (OSError, subprocess.SubprocessError) as exc:
                 if not _warned:
                     warnings.warn(f"compiling {fun.name()} failed ({exc}); using the CasADi "
-                                  "virtual machine", stacklevel=2)
+                                  "virtual machine", stacklevel=3)
                     _warned = True
-                return fun
-    ext = ca.external(fun.name(), str(lib))
-    _loaded[key] = ext
+                return fun, None
+    return load_library(fun.name(), lib), lib
+
+
+def load_library(name: str, lib: Path) -> ca.Function:
+    """The Function ``name`` of the compiled library ``lib``, loaded once per process."""
+    ext = _loaded.get(str(lib))
+    if ext is None:
+        ext = _loaded[str(lib)] = ca.external(name, str(lib))
     return ext
 
 

@@ -13,8 +13,9 @@ The unknowns ``(a1, y'1)`` solve, together, the residuals collocated at t1:
 predictor ``(a0, y'0)``. Newton stops when the RMS of the scaled residual (the unbalanced
 forces as a fraction of the static magnet force G0, see ``Model.residual_scales``) is below
 ``simulation.unbalanced_tol``. The step is one CasADi Function (speed, step and gains are
-inputs), built once per model structure and reused; a run is a handful of ``mapaccum``
-calls over it (:mod:`~maglev_ctrl.solvers.simulate`).
+inputs), built once per model structure and reused (compiled once per machine; a later
+process loads it from its record, :mod:`~maglev_ctrl.solvers.step_cache`); a run is a
+handful of ``mapaccum`` calls over it (:mod:`~maglev_ctrl.solvers.simulate`).
 """
 
 from __future__ import annotations
@@ -70,6 +71,9 @@ class NewmarkIntegrator:
         self._accum: dict[int, ca.Function] = {}
         self._buffers: dict[int, tuple] = {}
         self._pc_cache: tuple = (None, None)       # (p bytes, [p; c] tiled) of the last run
+        self._record = None          # the compiled step found in the cache (for_model)
+        self._params = None          # the model's parameters (for_model: its record's key)
+        self._chosen = None          # the linear solver for_model chose (what is recorded)
 
     @classmethod
     def for_model(cls, model: Model) -> "NewmarkIntegrator":
@@ -81,13 +85,31 @@ class NewmarkIntegrator:
         grows no row of the Newton matrix by more than :data:`LU_GROWTH_MAX` at the trimmed
         equilibrium, at every step of :data:`LU_SAMPLE_DT` (:meth:`elimination_growth`);
         otherwise with CasADi's pivoting sparse QR ("qr")."""
+        from . import step_cache
+
         sim = model.params.simulation
         nw = cls(model_rhs(model), model.mass_diagonal(), model.residual_scales,
                  sim.newmark_beta, sim.newmark_gamma, sim.max_newton_iter,
                  forcing=model_forcing(model))
-        if nw.elimination_growth(model) <= LU_GROWTH_MAX:
+        nw._params = model.params
+        record = step_cache.load(model.params)
+        if record is not None and nw._fits(record):
+            nw._record = record
+            nw.linear_solver = record.linear_solver
+        elif nw.elimination_growth(model) <= LU_GROWTH_MAX:
             nw.linear_solver = "lu"
+        nw._chosen = nw.linear_solver
         return nw
+
+    def _fits(self, record) -> bool:
+        """A step record (:mod:`~maglev_ctrl.solvers.step_cache`) fits this step's sizes."""
+        step, consts = record.step, record.constants
+        return (step.n_in() == 3 and step.n_out() == 3 and consts.n_in() == 1
+                and consts.size1_in(0) == N_INPUTS
+                and [step.size1_in(i) for i in range(3)]
+                == [self.nX, self.nu, N_INPUTS + consts.size1_out(0)]
+                and [step.size1_out(i) for i in range(3)] == [self.nX, 2, self.nout]
+                and record.linear_solver in ("lu", "qr"))
 
     def rest_state(self, eq) -> np.ndarray:
         """``X = [q, v, a, y, y']`` at rest in the trimmed equilibrium ``eq``
@@ -268,7 +290,15 @@ class NewmarkIntegrator:
 
     @property
     def _constants(self) -> ca.Function:
+        if self._found is not None:           # the same Function, serialised: no SX built
+            return self._found.constants
         return self._structure[5]
+
+    @property
+    def _found(self):
+        """The record this step was loaded with, while its linear solver is still chosen."""
+        rec = self._record
+        return rec if rec is not None and rec.linear_solver == self.linear_solver else None
 
     def _tiled_constants(self, p, rows: int) -> np.ndarray:
         """:meth:`run_constants` of ``p`` repeated on ``rows`` rows, kept for the next chunk
@@ -323,10 +353,20 @@ class NewmarkIntegrator:
     def step_fast(self) -> ca.Function:
         """:attr:`step_core` compiled to machine code (CasADi C code generation + gcc -O2),
         or :attr:`step_core` itself when compilation is off (``MAGLEV_CTRL_COMPILE=0``) or
-        fails; its third input is :meth:`run_constants` ``(p)``."""
-        from .codegen import compiled
+        fails; its third input is :meth:`run_constants` ``(p)``. A model's step whose
+        structure was compiled before (by any process) is loaded from its record
+        (:mod:`~maglev_ctrl.solvers.step_cache`) without building :attr:`step_core`; a
+        step compiled here with the linear solver :meth:`for_model` chose leaves its
+        record."""
+        from . import step_cache
+        from .codegen import compiled_library
 
-        return compiled(self.step_core)
+        if self._found is not None:
+            return self._found.step
+        step, lib = compiled_library(self.step_core)
+        if lib is not None and self._params is not None and self.linear_solver == self._chosen:
+            step_cache.save(self._params, step, lib, self.linear_solver, self._constants)
+        return step
 
     def accumulated(self, n: int) -> ca.Function:
         """``n`` steps in one call (``mapaccum`` over :attr:`step_fast`), cached by ``n``."""

@@ -7,19 +7,15 @@ compiles its step in this process before it forks its workers, with the second c
 the study has seven structures (its runs, one more girder mode, the check amplifier, four
 aerodynamic tables). :func:`compile_ahead` compiles them in a forked child started before
 the tuning, so that on a fresh machine (cold cache) the compilation runs beside the study's
-other work and each sweep finds its step in the cache. With a warm cache the child only
-finds them there. The child computes nothing the study reads but the cache's files (each
+other work and each sweep finds its step in the cache. With a warm cache (every variant's
+step record there, :mod:`~maglev_ctrl.solvers.step_cache`) no child is started. The child computes nothing the study reads but the cache's files (each
 written atomically, identical whoever compiles it): no number changes.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import math
 from pathlib import Path
-
-import casadi as ca
 
 from ..physics import parameters as prm
 
@@ -52,35 +48,21 @@ def study_variants(params: prm.Parameters, out) -> list[prm.Parameters]:
     return [p for p in found if p is not None]
 
 
-@functools.cache
-def _source_hash() -> str:
-    """sha256 of the model's and the solvers' source (a code change voids every marker)."""
-    root = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha256(ca.__version__.encode())
-    for path in sorted([*root.glob("physics/*.py"), *root.glob("solvers/*.py")]):
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
 def _marker(params: prm.Parameters) -> Path:
-    """The cache's marker that ``params``' structure has been compiled (module docstring)."""
-    from ..physics.structure import structural_key
-    from ..solvers.codegen import cache_dir
+    """The cache's marker that ``params``' structure has been compiled: its step record
+    (:func:`~maglev_ctrl.solvers.step_cache.record_path`, written when the step is)."""
+    from ..solvers.step_cache import record_path
 
-    key = hashlib.sha256((structural_key(params) + _source_hash()).encode()).hexdigest()
-    return cache_dir() / f"prebuilt_{key[:20]}"
+    return record_path(params)
 
 
 def _build(params: prm.Parameters) -> None:
-    """Build ``params``' model, compile its Newmark step (mode shapes included, into the
-    compile cache) and leave its marker there when it is compiled."""
+    """Build ``params``' model and compile its Newmark step (mode shapes included, into the
+    compile cache, with its record)."""
     from ..physics.model import Model
     from ..solvers.newmark import newmark_for
 
-    model = Model(params)
-    step = newmark_for(model).step_fast
-    if step.class_name() == "External":
-        _marker(params).touch()
+    newmark_for(Model(params)).step_fast
 
 
 def compile_ahead(variants: list[prm.Parameters]):
