@@ -172,3 +172,55 @@ def test_magnet_force_is_eq5(model):
     G, h, i = (np.asarray(out[j]).ravel() for j in (2, 3, 5))
     kappa0 = _weight(p) / K * (0.03 / 25.0) ** 2
     np.testing.assert_allclose(G, kappa0 * (i / h) ** 2, rtol=1e-12)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 5, 8])
+@pytest.mark.parametrize("tau", [1e-4, 2e-3, 3.7e-3])
+def test_pade_delay_is_python_controls_realisation(order, tau):
+    """The loop delay's realisation: the matrices python-control gives (pade, then tf2ss
+    without Slycot), bit for bit."""
+    import control
+
+    from maglev_ctrl.physics.model import pade_delay
+
+    ss = control.tf2ss(control.tf(*control.pade(tau, order)))
+    for ours, theirs in zip(pade_delay(tau, order), (ss.A, ss.B, ss.C, ss.D)):
+        np.testing.assert_array_equal(ours, np.asarray(theirs))
+
+
+def test_first_order_pade_closed_form():
+    """(1 - s tau/2) / (1 + s tau/2): A = -2/tau, B = 1, C = 4/tau, D = -1; and the model's
+    balanced realisation has the transfer function of the third-order approximant, whose
+    phase is -omega tau to 1e-6 at omega tau = 0.1."""
+    from maglev_ctrl.physics.model import pade_delay
+
+    tau = 2e-3
+    A, B, C, D = pade_delay(tau, 1)
+    np.testing.assert_allclose([A[0, 0], B[0, 0], C[0, 0], D[0, 0]],
+                               [-2 / tau, 1.0, 4 / tau, -1.0], rtol=1e-15)
+    m = Model(paper())
+    A, B, C, D = m.delay_ss
+    t = m.params.controller.loop_delay_s
+    for wt in (0.1, 1.0):
+        s = 1j * wt / t
+        H = (C @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D)[0, 0]
+        x = -s * t                                # [3/3] Pade of exp(x), closed form
+        P = (1 + x / 2 + x ** 2 / 10 + x ** 3 / 120) / (1 - x / 2 + x ** 2 / 10 - x ** 3 / 120)
+        assert abs(H - P) < 1e-12 and abs(abs(H) - 1) < 1e-12
+    assert abs(np.angle((C @ np.linalg.solve(0.1j / t * np.eye(A.shape[0]) - A, B) + D)[0, 0])
+               + 0.1) < 1e-6
+
+
+def test_building_a_model_does_not_import_python_control():
+    """python-control (1-2 s to import) is the tuning's; the model and a run do without."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from maglev_ctrl.physics.model import Model; "
+            "from maglev_ctrl.physics.parameters import paper; "
+            "m = Model(paper()); assert m.delay_ss is not None; "
+            "print('control' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False"]

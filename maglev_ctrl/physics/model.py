@@ -153,6 +153,29 @@ def window_shape_function(span_length: float, n_modes: int, offsets, n_window: i
                        ["u"], ["shapes"])
 
 
+def pade_delay(tau: float, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C, D)`` of the ``[order/order]`` Pade approximant of the delay
+    ``exp(-s tau)`` (tau s > 0, order >= 1): the coefficients of Golub and van Loan's
+    Algorithm 11.3.1 (as ``control.pade`` computes them, same operations), realised in the
+    controllable canonical form (as ``scipy.signal.tf2ss``, which ``control.tf2ss`` uses
+    without Slycot). The same matrices, bit for bit, as python-control's (test), without
+    importing it (1-2 s) into every process that builds a model, and the same whether
+    Slycot is installed or not (``control.tf2ss`` realises otherwise with it)."""
+    num, den = [0.0] * (order + 1), [0.0] * (order + 1)
+    num[-1] = den[-1] = 1.0
+    cn = cd = 1.0
+    for k in range(1, order + 1):
+        cn *= -tau * (order - k + 1) / (2 * order - k + 1) / k
+        cd *= tau * (order - k + 1) / (2 * order - k + 1) / k
+        num[order - k], den[order - k] = cn, cd
+    num = np.array([x / den[0] for x in num])
+    den = np.array([x / den[0] for x in den])
+    A = np.vstack([-den[1:][None, :], np.eye(order - 1, order)])
+    B = np.eye(order, 1)
+    C = num[None, 1:] - np.outer(num[:1], den[1:])
+    return A, B, C, num[:1].reshape(1, 1)
+
+
 def _modal_damping(g, modal_mass: float, modal_stiffness: np.ndarray,
                    omega: np.ndarray) -> np.ndarray:
     """Modal damping coefficient c_n of each mode (N s/m) under ``guideway.damping_model``:
@@ -206,18 +229,15 @@ class Model:
         self.omega_modes = np.sqrt(self.modal_stiffness / self.modal_mass)  # rad/s
         self.modal_damping = _modal_damping(g, self.modal_mass, self.modal_stiffness,
                                             self.omega_modes)  # N s/m, per mode
-        # Pade realisation of the loop delay (a control.StateSpace, one per magnet)
+        # Pade realisation of the loop delay (one per magnet)
         c = params.controller
         if self.layout.pade_order:
-            import control
-
-            num, den = control.pade(c.loop_delay_s, c.pade_order)
-            ss = control.tf2ss(control.tf(num, den))
+            A, B, C, D = pade_delay(c.loop_delay_s, c.pade_order)
             # balance the companion form (its entries span tau^-n): same transfer function,
             # states of comparable size, a well-conditioned Newton matrix
-            A_, T = scipy.linalg.matrix_balance(np.asarray(ss.A), permute=False)
+            A_, T = scipy.linalg.matrix_balance(A, permute=False)
             Ti = np.linalg.inv(T)
-            self.delay_ss = (A_, Ti @ np.asarray(ss.B), np.asarray(ss.C) @ T, np.asarray(ss.D))
+            self.delay_ss = (A_, Ti @ B, C @ T, D)
         else:
             self.delay_ss = None
         self.mode_shapes = mode_shape_function(L, g.modes_per_span)

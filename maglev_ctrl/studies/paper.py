@@ -489,7 +489,8 @@ def _tune_and_run(params: prm.Parameters, out: Path, seed_list: list[int], secon
 
     ahead, early = compile_ahead(study_variants(params, out)), None   # steps beside the tuning
     tables = start_tables(params, seed_list)
-    fig5 = start_irregularity_data(Model(params), params)
+    from ..design import tuning  # noqa: F401 - python-control and scipy.signal, which Fig. 5's
+    fig5 = start_irregularity_data(Model(params), params)   # child then need not import
     try:
         tuning, tuned = _tune(params, out, run_kw["quick"])
         timings["tuning_s"] = time.perf_counter() - t0
