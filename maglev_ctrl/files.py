@@ -21,8 +21,8 @@ from pathlib import Path
 
 from .errors import MaglevError, ParameterError
 
-__all__ = ["atomic_write", "write_text", "write_json", "write_netcdf", "json_clean",
-           "atomic_folder", "check_output_folder", "check_output_file"]
+__all__ = ["atomic_write", "write_text", "write_json", "write_netcdf", "warm_netcdf_writer",
+           "json_clean", "atomic_folder", "check_output_folder", "check_output_file"]
 
 
 def atomic_write(path: Path, write) -> None:
@@ -78,9 +78,39 @@ def write_json(path: Path, data) -> None:
     write_text(path, json.dumps(json_clean(data), indent=2) + "\n")
 
 
+def warm_netcdf_writer() -> None:
+    """Start importing what :func:`write_netcdf` needs, once, in a thread (it writes an
+    empty Dataset to memory): xarray's writer asks Dask for its scheduler when Dask is
+    installed, which imports ``distributed`` (0.2-0.6 s). A sweep calls this while its
+    workers run, so that writing its results does not pay it after the last run; the
+    thread takes no results from the workers (this process's main thread saves them as
+    they come), and :func:`write_netcdf` waits for it."""
+    global _warming
+    if _warming is None:
+        import threading
+
+        _warming = threading.Thread(target=_write_empty, name="maglev-netcdf-warm",
+                                    daemon=True)
+        _warming.start()
+
+
+def _write_empty() -> None:
+    import xarray as xr
+
+    try:
+        xr.Dataset().to_netcdf(engine="scipy")
+    except Exception:  # noqa: BLE001 - only a warm-up: write_netcdf reports its own errors
+        pass
+
+
+_warming = None
+
+
 def write_netcdf(path: Path, ds) -> None:
     """An xarray Dataset as NetCDF3 through scipy (no extra dependency), atomically; units
     are in the variables' attributes."""
+    if _warming is not None:
+        _warming.join()
     atomic_write(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
 
 

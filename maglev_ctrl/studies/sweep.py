@@ -69,7 +69,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import MaglevError, ParameterError
-from ..files import check_output_folder, write_json, write_netcdf
+from ..files import check_output_folder, warm_netcdf_writer, write_json, write_netcdf
 from ..solvers.budget import check_sweep
 from . import sweep_exec, sweep_store
 from .sweep_exec import SweepError
@@ -446,6 +446,7 @@ class _Progress:
                         disable=not self.show, dynamic_ncols=True, mininterval=0.5,
                         file=sys.stderr)
         self.bar.set_postfix(failed=0, reused=self.n_reused, refresh=False)
+        warm_netcdf_writer()              # while the workers run, not after the last run
 
     def _plans_of(self, params_hash: str, speed: float, aero: str, seed: int) -> list[int]:
         return self.wanted.get(_run_id(params_hash, speed, aero, seed), [])
