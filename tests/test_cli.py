@@ -362,3 +362,47 @@ def test_out_path_that_is_a_file_is_a_one_line_error(tmp_path):
                    "--out", "taken", cwd=tmp_path)
     line = one_line_error(proc, 2)
     assert "taken" in line
+
+
+# ---- the program's exit (cli.console: os._exit after the exit handlers) ------------------------
+
+CONSOLE = """
+import atexit, sys, tempfile, threading, time
+from pathlib import Path
+from maglev_ctrl.cli import console
+out = Path(sys.argv[1])
+atexit.register(lambda: (out / "atexit_ran").write_text("yes"))
+tmp = tempfile.TemporaryDirectory(dir=out)               # cleaned by a weakref finalizer
+(out / "tmpdir").write_text(tmp.name)
+if sys.argv[2] == "thread":                                # a library's non-daemon thread
+    threading.Thread(target=lambda: (time.sleep(1.0), (out / "thread_done").write_text("")),
+                     daemon=False).start()
+sys.argv = ["maglev-ctrl", *sys.argv[3:]]
+console()
+"""
+
+
+@pytest.mark.parametrize("thread", ["none", "thread"])
+def test_the_program_exits_with_its_code_output_and_exit_handlers(tmp_path, thread):
+    """``maglev-ctrl`` ends without the interpreter's teardown (0.6-0.9 s after a study):
+    the exit code and all of stdout as ``main`` gives them, the exit handlers run (an atexit
+    function, a temporary folder's finalizer), a non-daemon thread still alive is waited
+    for; an error keeps its exit code and its one line."""
+    import subprocess
+    import sys
+
+    from maglev_ctrl.physics.parameters import dumps, paper
+
+    def program(*args):
+        return subprocess.run([sys.executable, "-c", CONSOLE, str(tmp_path), thread, *args],
+                              capture_output=True, text=True, timeout=300)
+
+    done = program("params", "show")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == dumps(paper())
+    assert (tmp_path / "atexit_ran").read_text() == "yes"
+    assert not Path((tmp_path / "tmpdir").read_text()).exists()
+    assert (tmp_path / "thread_done").exists() == (thread == "thread")
+    bad = program("params", "check", str(tmp_path / "missing.toml"))
+    assert bad.returncode == 2 and bad.stderr.startswith("maglev-ctrl: error: ")
+    assert len(bad.stderr.splitlines()) == 1

@@ -150,5 +150,35 @@ def main(argv: list[str] | None = None) -> int:
     return run(build_parser(), argv)
 
 
+def console() -> None:
+    """The ``maglev-ctrl`` program (and ``python -m maglev_ctrl``): :func:`main`, then the
+    exit without the interpreter's teardown. Freeing every object one by one (the CasADi
+    graphs, the arrays, the loaded modules) took 0.6-0.9 s after a study had finished, on
+    every command. The exit handlers run as at any exit (``atexit``: multiprocessing's
+    children, weakref finalizers such as temporary folders, logging), stdout and stderr
+    are flushed, every file this program writes is closed before it returns; then the
+    process ends with ``os._exit`` (as Python's own forked children do). Where a non-daemon
+    thread is still alive (a library's), the ordinary exit joins it instead."""
+    code = main()
+    _exit(code)
+
+
+def _exit(code: int) -> None:
+    import atexit
+    import os
+    import threading
+
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate()
+           if t is not threading.main_thread()):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):        # a closed pipe: nothing more can reach it
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()
