@@ -1,5 +1,6 @@
 """The identity of a model's structure: what two parameter sets must share for one
-compiled Newmark step, one trim at the same run inputs, one compile-ahead marker.
+compiled Newmark step (and its record in the compile cache), one trim at the same run
+inputs.
 
 :func:`~maglev_ctrl.physics.parameters.structural_text` names the aerodynamic table by its
 path; :func:`structural_key` adds the table's contents (:func:`table_text`, the text
@@ -34,6 +35,7 @@ def table_text(path: str | Path | None = None) -> tuple[str, str]:
 def structural_key(params: Parameters) -> str:
     """sha256 of :func:`structural_text` and the aerodynamic table's contents (the text
     names the table's path only): what two parameter sets must share for one compiled
-    step, one trim at the same run inputs, one compile-ahead marker."""
+    step (and its record, :mod:`~maglev_ctrl.solvers.step_cache`), one trim at the same run
+    inputs."""
     text = structural_text(params) + table_text(params.aero.table)[0]
     return hashlib.sha256(text.encode()).hexdigest()

@@ -489,8 +489,10 @@ def _tune_and_run(params: prm.Parameters, out: Path, seed_list: list[int], secon
 
     ahead, early = compile_ahead(study_variants(params, out)), None   # steps beside the tuning
     tables = start_tables(params, seed_list)
-    from ..design import tuning  # noqa: F401 - python-control and scipy.signal, which Fig. 5's
-    fig5 = start_irregularity_data(Model(params), params)   # child then need not import
+    # python-control (and with it scipy.signal) imported beside the tables' child, before
+    # Fig. 5's child is forked: that one then need not import scipy.signal itself
+    from ..design import tuning as _zn  # noqa: F401
+    fig5 = start_irregularity_data(Model(params), params)
     try:
         tuning, tuned = _tune(params, out, run_kw["quick"])
         timings["tuning_s"] = time.perf_counter() - t0

@@ -8,8 +8,9 @@ the study has seven structures (its runs, one more girder mode, the check amplif
 aerodynamic tables). :func:`compile_ahead` compiles them in a forked child started before
 the tuning, so that on a fresh machine (cold cache) the compilation runs beside the study's
 other work and each sweep finds its step in the cache. With a warm cache (every variant's
-step record there, :mod:`~maglev_ctrl.solvers.step_cache`) no child is started. The child computes nothing the study reads but the cache's files (each
-written atomically, identical whoever compiles it): no number changes.
+step record there, :mod:`~maglev_ctrl.solvers.step_cache`) no child is started. The child
+computes nothing the study reads but the cache's files (each written atomically, identical
+whoever compiles it): no number changes.
 """
 
 from __future__ import annotations
