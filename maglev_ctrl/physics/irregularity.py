@@ -17,7 +17,6 @@ Everything is drawn from ``numpy.random.default_rng(seed)``: same seed, same pro
 from __future__ import annotations
 
 import functools
-import hashlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -28,7 +27,7 @@ import numpy as np
 from .parameters import Irregularity
 
 __all__ = ["psd", "Components", "sample", "profile_function", "on_grid", "evaluate",
-           "HermiteProfile", "tabulated", "is_tabulated"]
+           "HermiteProfile", "tabulated", "rail_table", "is_tabulated"]
 
 
 def psd(omega, ir: Irregularity):
@@ -155,37 +154,46 @@ _tables: "OrderedDict[tuple, HermiteProfile]" = OrderedDict()
 TABLES_KEPT = 64
 
 
-def tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float, grid=None,
+def tabulated(ir: Irregularity, x_start: float, x_lo: float, x_hi: float, spacing: float,
               table: "HermiteProfile | None" = None) -> "HermiteProfile":
-    """:class:`HermiteProfile` of ``fun`` on ``[x_lo, x_hi]``, computed once per process for
-    the same profile and grid (keyed by a hash of the serialised Function, so any change of
-    the profile is a new table). Models that differ in anything but the rail (aerodynamic
-    tables, modes, gains, the re-checks of a study) share their seed's table, and worker
-    processes forked after a table was made inherit it: a new seed costs 0.06-0.1 s of
-    tabulation for the preset (:func:`on_grid`), two crossings at 700 km/h. ``table``: a ``HermiteProfile(fun,
-    x_lo, x_hi, spacing, grid)`` made elsewhere (another process: the same numbers), kept as
-    this profile's table; ``grid``: :class:`HermiteProfile`'s."""
-    key = _table_key(fun, x_lo, x_hi, spacing)
+    """:func:`rail_table` of the profile of ``ir`` ramping in at ``x_start`` (m), computed
+    once per process for the same profile and grid (keyed by the irregularity's parameters,
+    which alone define the profile, :func:`profile_function`: a run that finds its table
+    builds no Function and hashes none). Models that differ in anything but the rail
+    (aerodynamic tables, modes, gains, speed, the re-checks of a study) share their seed's
+    table, and worker processes forked after a table was made inherit it: a new seed costs
+    0.06-0.1 s of tabulation for the preset, two crossings at 700 km/h. ``table``: the same
+    :func:`rail_table` made elsewhere (another process: the same numbers), kept as this
+    profile's table."""
+    key = _table_key(ir, x_start, x_lo, x_hi, spacing)
     if key in _tables:
         _tables.move_to_end(key)
         return _tables[key]
     table = _tables[key] = (table if table is not None
-                            else HermiteProfile(fun, x_lo, x_hi, spacing, grid))
+                            else rail_table(ir, x_start, x_lo, x_hi, spacing))
     while len(_tables) > TABLES_KEPT:
         _tables.popitem(last=False)
     return table
 
 
-def _table_key(fun: ca.Function, x_lo: float, x_hi: float, spacing: float) -> tuple:
-    """:func:`tabulated`'s key: a hash of the serialised profile Function and the grid."""
-    return (hashlib.sha1(fun.serialize().encode()).hexdigest(), float(x_lo), float(x_hi),
-            float(spacing))
+def rail_table(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,
+               spacing: float) -> "HermiteProfile":
+    """The :class:`HermiteProfile` of :func:`profile_function` ``(ir, x_start)`` on
+    ``[x_lo, x_hi]`` (m) at ``spacing``, its grid values by :func:`on_grid` (not cached:
+    :func:`tabulated` keeps it)."""
+    return HermiteProfile(None, x_lo, x_hi, spacing, functools.partial(on_grid, ir, x_start))
 
 
-def is_tabulated(fun: ca.Function, x_lo: float, x_hi: float, spacing: float, *_) -> bool:
-    """Whether this process holds :func:`tabulated`'s table of ``fun`` on that grid (the
-    extra arguments of :meth:`~maglev_ctrl.physics.model.Model.rail_table_args` ignored)."""
-    return _table_key(fun, x_lo, x_hi, spacing) in _tables
+def _table_key(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,
+               spacing: float) -> tuple:
+    """:func:`tabulated`'s key: the profile's parameters and the grid."""
+    return ir, float(x_start), float(x_lo), float(x_hi), float(spacing)
+
+
+def is_tabulated(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,
+                 spacing: float) -> bool:
+    """Whether this process holds :func:`tabulated`'s table of that profile and grid."""
+    return _table_key(ir, x_start, x_lo, x_hi, spacing) in _tables
 
 
 class HermiteProfile:
@@ -197,10 +205,11 @@ class HermiteProfile:
     amplitude (6.5e-7 for 50 points per wavelength), its slope to about (k h)^3 / 72.
     Outside the grid the end values are held. ``grid``: the profile on the grid,
     ``grid(x0, h, n) -> (r, dr/dx)`` (:func:`on_grid` of the same profile, the model's),
-    instead of evaluating ``fun`` point by point.
+    instead of evaluating ``fun`` point by point (``fun`` may then be None).
     """
 
-    def __init__(self, fun: ca.Function, x_lo: float, x_hi: float, spacing: float, grid=None):
+    def __init__(self, fun: ca.Function | None, x_lo: float, x_hi: float, spacing: float,
+                 grid=None):
         n = int(math.ceil((x_hi - x_lo) / spacing)) + 1
         self.x0, self.h = x_lo, (x_hi - x_lo) / (n - 1)
         self.x = x_lo + self.h * np.arange(n)

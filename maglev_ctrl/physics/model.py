@@ -282,15 +282,16 @@ class Model:
         return irr.tabulated(*self.rail_table_args())
 
     def rail_table_args(self) -> tuple:
-        """``(profile Function, x_lo m, x_hi m, spacing m, grid)`` of
-        :attr:`rail_irregularity_fast`: the route with the magnets' extent either side, 50
-        points a shortest wavelength, evaluated by :attr:`rail_irregularity_grid`."""
+        """``(Irregularity, x_start m, x_lo m, x_hi m, spacing m)`` of
+        :attr:`rail_irregularity_fast` (:func:`~maglev_ctrl.physics.irregularity.tabulated`):
+        :attr:`rail_irregularity`'s profile on the route with the magnets' extent either
+        side, 50 points a shortest wavelength, evaluated by :attr:`rail_irregularity_grid`."""
         g, s = self.params.guideway, self.params.simulation
         extent = float(self.offsets.max() - self.offsets.min())
         lo = self.x_front_start - extent - 1.0
         hi = g.n_spans * g.span_length_m + s.departure_m + extent + 1.0
-        return (self.rail_irregularity, lo, hi, self.params.irregularity.wavelength_min_m / 50.0,
-                self.rail_irregularity_grid)
+        return (self.params.irregularity, self.x_front_start, lo, hi,
+                self.params.irregularity.wavelength_min_m / 50.0)
 
     @property
     def rail_irregularity_grid(self):

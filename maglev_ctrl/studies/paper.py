@@ -346,7 +346,7 @@ def start_tables(params: prm.Parameters, seeds) -> tuple:
     args = [Model(params.replace(**{"irregularity.seed": int(s)})).rail_table_args()
             for s in seeds]
     args = [a for a in args if not irr.is_tabulated(*a)]     # a second design's: the first's
-    return args, start_jobs([Job(tasks=[(i, functools.partial(irr.HermiteProfile, *a))])
+    return args, start_jobs([Job(tasks=[(i, functools.partial(irr.rail_table, *a))])
                              for i, a in enumerate(args)], background=True)
 
 

@@ -252,10 +252,7 @@ class _Plan:
     done: dict            # key -> record, saved runs (grows as runs finish)
     grid: list            # every key, in dataset order
     reused: list          # keys found saved at the start
-    tasks: list           # what is computed (the batch orders them)
-    kind: str | None      # the batch's executor (set by run_sweeps): "serial" |
-    workers: int | None   # "process-pool" | "dask", its workers and start method
-    start_method: str | None
+    tasks: list           # what is computed (the batch orders them and runs them)
 
     @property
     def runs_dir(self) -> Path:
@@ -337,8 +334,6 @@ def run_sweeps(sweeps, *, workers=None, scheduler=None, progress=True, start_met
         client, own_client = sweep_exec.dask_client(scheduler)
         address = getattr(getattr(client, "scheduler", None), "address", None) or str(scheduler)
         batch.workers = len(client.scheduler_info().get("workers", {})) or None
-    for plan in plans:
-        plan.kind, plan.workers, plan.start_method = batch.kind, batch.workers, batch.method
     try:
         return _execute(plans, batch, client, address, progress, t_start, nice)
     finally:
@@ -412,8 +407,7 @@ def _plan(params, speeds_kmh, aero, seeds, out, gains) -> _Plan:
     reused = [k for k in grid if k in done]
     tasks = [sweep_exec.Task(params, *k, gains, h) for k in grid if k not in done]
     # the executor and the order of the runs are the batch's (:func:`_batch`)
-    return _Plan(params, speeds, aeros, seed_list, gains, out, h, done, grid, reused, tasks,
-                 None, None, None)
+    return _Plan(params, speeds, aeros, seed_list, gains, out, h, done, grid, reused, tasks)
 
 
 class _Progress:
@@ -517,7 +511,8 @@ def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_star
         write_netcdf(plan.out / "sweep.nc", ds)
         pr.t_write[i] += time.perf_counter() - t0
         write_json(plan.out / "summary.json",
-                   _summary(plan, pr, i, address, t_build if i == 0 else 0.0, t_start, together))
+                   _summary(plan, batch, pr, i, address, t_build if i == 0 else 0.0, t_start,
+                            together))
         out.append(ds)
     if failed is not None:
         plan, i = failed
@@ -530,9 +525,10 @@ def _execute(plans: list, batch: _Batch, client, address, progress: bool, t_star
     return out
 
 
-def _summary(plan: _Plan, pr: _Progress, i: int, address, t_build: float, t_start: float,
-             together: list | None = None) -> dict:
-    """The content of ``summary.json``: counts, failed runs, times (s), executor, grid;
+def _summary(plan: _Plan, batch: _Batch, pr: _Progress, i: int, address, t_build: float,
+             t_start: float, together: list | None = None) -> dict:
+    """The content of ``summary.json``: counts, failed runs, times (s), the batch's
+    executor, grid;
     ``run_with``: the folders of the sweeps run in one batch with this one (their wall time
     is the batch's), absent for a sweep run alone."""
     records = [plan.done[k] for k in plan.grid]
@@ -552,7 +548,7 @@ def _summary(plan: _Plan, pr: _Progress, i: int, address, t_build: float, t_star
             note="model_build_s and runs_s are summed over the workers (which run in "
                  "parallel); writing_s is the collecting process's (run files, params.toml, "
                  "sweep.nc)"),
-        executor=dict(kind=plan.kind, workers=plan.workers, start_method=plan.start_method,
+        executor=dict(kind=batch.kind, workers=batch.workers, start_method=batch.method,
                       scheduler=address),
         speeds_kmh=plan.speeds, aero=plan.aeros, seeds=plan.seeds, gains=plan.gains,
         params_hash=plan.hash, status_codes=STATUS_CODES,
