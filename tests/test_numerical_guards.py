@@ -16,6 +16,7 @@ import pytest
 from conftest import SHORT, cli_main, one_line_error, open_nc, run_cli, write
 
 from maglev_ctrl.errors import ContactError, EquilibriumError, NumericalError
+from maglev_ctrl.physics import irregularity as irr
 from maglev_ctrl.physics.irregularity import evaluate
 from maglev_ctrl.physics.model import Model
 from maglev_ctrl.physics.parameters import paper
@@ -42,6 +43,9 @@ def _poison(monkeypatch, x_bad: float) -> None:
     monkeypatch.setattr(Model, "rail_irregularity", _profile_nan_beyond(x_bad))
     monkeypatch.setattr(Model, "rail_irregularity_grid", property(
         lambda self: lambda x0, h, n: evaluate(self.rail_irregularity, x0 + h * np.arange(n))))
+    # the tables this process holds are keyed by the irregularity's parameters, which the
+    # poison leaves as they are: start from none
+    monkeypatch.setattr(irr, "_tables", irr.OrderedDict())
 
 
 @pytest.fixture

@@ -155,7 +155,7 @@ TABLES_KEPT = 64
 
 
 def tabulated(ir: Irregularity, x_start: float, x_lo: float, x_hi: float, spacing: float,
-              table: "HermiteProfile | None" = None) -> "HermiteProfile":
+              table: "HermiteProfile | None" = None, grid=None) -> "HermiteProfile":
     """:func:`rail_table` of the profile of ``ir`` ramping in at ``x_start`` (m), computed
     once per process for the same profile and grid (keyed by the irregularity's parameters,
     which alone define the profile, :func:`profile_function`: a run that finds its table
@@ -164,24 +164,27 @@ def tabulated(ir: Irregularity, x_start: float, x_lo: float, x_hi: float, spacin
     table, and worker processes forked after a table was made inherit it: a new seed costs
     0.06-0.1 s of tabulation for the preset, two crossings at 700 km/h. ``table``: the same
     :func:`rail_table` made elsewhere (another process: the same numbers), kept as this
-    profile's table."""
+    profile's table; ``grid``: :func:`rail_table`'s."""
     key = _table_key(ir, x_start, x_lo, x_hi, spacing)
     if key in _tables:
         _tables.move_to_end(key)
         return _tables[key]
     table = _tables[key] = (table if table is not None
-                            else rail_table(ir, x_start, x_lo, x_hi, spacing))
+                            else rail_table(ir, x_start, x_lo, x_hi, spacing, grid))
     while len(_tables) > TABLES_KEPT:
         _tables.popitem(last=False)
     return table
 
 
 def rail_table(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,
-               spacing: float) -> "HermiteProfile":
+               spacing: float, grid=None) -> "HermiteProfile":
     """The :class:`HermiteProfile` of :func:`profile_function` ``(ir, x_start)`` on
-    ``[x_lo, x_hi]`` (m) at ``spacing``, its grid values by :func:`on_grid` (not cached:
-    :func:`tabulated` keeps it)."""
-    return HermiteProfile(None, x_lo, x_hi, spacing, functools.partial(on_grid, ir, x_start))
+    ``[x_lo, x_hi]`` (m) at ``spacing``, its grid values by ``grid(x0, h, n)`` (default
+    :func:`on_grid` of that profile; the model passes its own,
+    :attr:`~maglev_ctrl.physics.model.Model.rail_irregularity_grid`). Not cached:
+    :func:`tabulated` keeps it."""
+    return HermiteProfile(None, x_lo, x_hi, spacing,
+                          grid or functools.partial(on_grid, ir, x_start))
 
 
 def _table_key(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,

@@ -279,7 +279,7 @@ class Model:
     @cached_property
     def rail_irregularity_fast(self) -> irr.HermiteProfile:
         """The same profile, tabulated once for fast numerical evaluation along a run."""
-        return irr.tabulated(*self.rail_table_args())
+        return irr.tabulated(*self.rail_table_args(), grid=self.rail_irregularity_grid)
 
     def rail_table_args(self) -> tuple:
         """``(Irregularity, x_start m, x_lo m, x_hi m, spacing m)`` of
