@@ -27,7 +27,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compiled", "compiled_library", "load_library", "cache_dir", "enabled", "compiler"]
+__all__ = ["compiled", "compiled_library", "generated_source", "library", "load_library", "cache_dir", "enabled", "compiler"]
 
 _loaded: dict[str, ca.Function] = {}
 _warned = False
@@ -58,18 +58,18 @@ def compiled(fun: ca.Function) -> ca.Function:
 def compiled_library(fun: ca.Function) -> tuple[ca.Function, Path | None]:
     """:func:`compiled` and the library it loaded (None where ``fun`` itself is returned:
     compilation off, no compiler, or it failed)."""
-    global _warned
     if not enabled():
         return fun, None
-    cc = compiler()
-    if cc is None:
-        if not _warned:
-            warnings.warn("no C compiler found: CasADi Functions run in the virtual machine", stacklevel=3)
-            _warned = True
+    lib = library(fun.name(), generated_source(fun))
+    if lib is None:
         return fun, None
+    return load_library(fun.name(), lib), lib
+
+
+def generated_source(fun: ca.Function) -> str:
+    """The C source CasADi's code generator writes for ``fun`` (no header file)."""
     with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / f"{fun.name()}.c"
-        gen = ca.CodeGenerator(src.name, {"with_header": False})
+        gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         gen.add(fun)
         cwd = os.getcwd()
         try:
@@ -77,25 +77,45 @@ def compiled_library(fun: ca.Function) -> tuple[ca.Function, Path | None]:
             gen.generate()
         finally:
             os.chdir(cwd)
-        code = src.read_text()
-        key = hashlib.sha256((code + cc).encode()).hexdigest()[:20]
-        folder = cache_dir()
-        lib = folder / f"{fun.name()}_{key}.so"
-        if str(lib) in _loaded:
-            return _loaded[str(lib)], lib
-        if not lib.exists():
-            try:
-                folder.mkdir(parents=True, exist_ok=True)
-                with _build_lock(folder / f".{lib.name}.lock"):
-                    if not lib.exists():     # another process may have built it meanwhile
-                        _build(cc, src, Path(tmp) / "lib.so", lib)
-            except (OSError, subprocess.SubprocessError) as exc:
-                if not _warned:
-                    warnings.warn(f"compiling {fun.name()} failed ({exc}); using the CasADi "
-                                  "virtual machine", stacklevel=3)
-                    _warned = True
-                return fun, None
-    return load_library(fun.name(), lib), lib
+        return (Path(tmp) / f"{fun.name()}.c").read_text()
+
+
+def library(name: str, code: str) -> Path | None:
+    """The shared library compiled from the C source ``code`` (``-O2``), in the cache folder
+    under ``name`` and a hash of the source and the compiler: compiled once per machine
+    (processes that need it at the same time wait on a lock file), found again after.
+    None, with a warning once, when compilation is off, no compiler is found or it
+    fails."""
+    global _warned
+    if not enabled():
+        return None
+    cc = compiler()
+    if cc is None:
+        if not _warned:
+            warnings.warn("no C compiler found: CasADi Functions run in the virtual machine",
+                          stacklevel=3)
+            _warned = True
+        return None
+    key = hashlib.sha256((code + cc).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    lib = folder / f"{name}_{key}.so"
+    if str(lib) in _loaded or lib.exists():
+        return lib
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with _build_lock(folder / f".{lib.name}.lock"):
+            if not lib.exists():         # another process may have built it meanwhile
+                with tempfile.TemporaryDirectory() as tmp:
+                    src = Path(tmp) / f"{name}.c"
+                    src.write_text(code)
+                    _build(cc, src, Path(tmp) / "lib.so", lib)
+    except (OSError, subprocess.SubprocessError) as exc:
+        if not _warned:
+            warnings.warn(f"compiling {name} failed ({exc}); using the CasADi virtual "
+                          "machine", stacklevel=3)
+            _warned = True
+        return None
+    return lib
 
 
 def load_library(name: str, lib: Path) -> ca.Function:

@@ -70,7 +70,8 @@ class NewmarkIntegrator:
         self.nX = 3 * self.n2 + 2 * self.n1
         self._accum: dict[int, ca.Function] = {}
         self._buffers: dict[int, tuple] = {}
-        self._pc_cache: tuple = (None, None)       # (p bytes, [p; c] tiled) of the last run
+        self._pc_cache: tuple = (None, None)       # (p bytes, [p; c]) of the last run
+        self._tiled = None                          # ([p; c], tiled) for mapaccum
         self._record = None          # the compiled step found in the cache (for_model)
         self._params = None          # the model's parameters (for_model: its record's key)
         self._chosen = None          # the linear solver for_model chose (what is recorded)
@@ -300,15 +301,21 @@ class NewmarkIntegrator:
         rec = self._record
         return rec if rec is not None and rec.linear_solver == self.linear_solver else None
 
-    def _tiled_constants(self, p, rows: int) -> np.ndarray:
-        """:meth:`run_constants` of ``p`` repeated on ``rows`` rows, kept for the next chunk
-        of the same run (a run calls :meth:`run_steps` once per window position)."""
+    def _run_constants_of(self, p) -> np.ndarray:
+        """:meth:`run_constants` of ``p``, kept for the next chunk of the same run (a run
+        calls :meth:`run_steps` once per window position)."""
         key = np.asarray(p, float).tobytes()
-        cached_key, tiled = self._pc_cache
-        if cached_key != key or tiled.shape[0] < rows:
-            tiled = np.tile(self.run_constants(p), (max(rows, 1024), 1))
-            self._pc_cache = (key, tiled)
-        return tiled
+        if self._pc_cache[0] != key:
+            self._pc_cache = (key, np.ascontiguousarray(self.run_constants(p)))
+        return self._pc_cache[1]
+
+    def _tiled_constants(self, p, rows: int) -> np.ndarray:
+        """:meth:`_run_constants_of` ``p`` repeated on ``rows`` rows (mapaccum maps every
+        input), kept likewise."""
+        pc = self._run_constants_of(p)
+        if self._tiled is None or self._tiled[0] is not pc or self._tiled[1].shape[0] < rows:
+            self._tiled = (pc, np.tile(pc, (max(rows, 1024), 1)))
+        return self._tiled[1]
 
     def run_constants(self, p) -> np.ndarray:
         """``[p; c]``, the input of :attr:`step_core`: ``c`` the Newton step's constants of
@@ -349,7 +356,7 @@ class NewmarkIntegrator:
         return ca.Function("newmark_step", [Xm, um, pe], [X1, ca.vertcat(count, norm), outm],
                            ["X", "u", "pc"], ["X1", "diag", "out"])
 
-    @cached_property
+    @property
     def step_fast(self) -> ca.Function:
         """:attr:`step_core` compiled to machine code (CasADi C code generation + gcc -O2),
         or :attr:`step_core` itself when compilation is off (``MAGLEV_CTRL_COMPILE=0``) or
@@ -358,15 +365,28 @@ class NewmarkIntegrator:
         (:mod:`~maglev_ctrl.solvers.step_cache`) without building :attr:`step_core`; a
         step compiled here with the linear solver :meth:`for_model` chose leaves its
         record."""
+        return self._compiled[0]
+
+    @cached_property
+    def _compiled(self) -> tuple:
+        """(:attr:`step_fast`, its library or None)."""
         from . import step_cache
         from .codegen import compiled_library
 
         if self._found is not None:
-            return self._found.step
+            return self._found.step, self._found.library
         step, lib = compiled_library(self.step_core)
         if lib is not None and self._params is not None and self.linear_solver == self._chosen:
             step_cache.save(self._params, step, lib, self.linear_solver, self._constants)
-        return step
+        return step, lib
+
+    @cached_property
+    def step_loop(self):
+        """The C loop over the compiled step (:class:`~maglev_ctrl.solvers.step_loop.
+        StepLoop`), or None (not compiled: :meth:`run_steps` uses :meth:`accumulated`)."""
+        from .step_loop import loop_for
+
+        return loop_for(*self._compiled)
 
     def accumulated(self, n: int) -> ca.Function:
         """``n`` steps in one call (``mapaccum`` over :attr:`step_fast`), cached by ``n``."""
@@ -376,18 +396,25 @@ class NewmarkIntegrator:
 
     def run_steps(self, X0: np.ndarray, f: np.ndarray, p: np.ndarray):
         """Advance ``f.shape[1]`` steps from ``X0`` (``f``: the step inputs ``u``, one column
-        per step); calls power-of-two mapaccum chunks.
+        per step): one call of :attr:`step_loop`, or power-of-two mapaccum chunks
+        (:meth:`accumulated`) where the step is not compiled. Both call the same step with
+        the same inputs: the same numbers.
 
-        Returns ``(X history, diag, out)``, one column per step. The chunks read and write
-        numpy memory directly (``Function.buffer``): no conversion to and from CasADi
-        matrices, whose cost was as large as the step's own."""
+        Returns ``(X history, diag, out)``, one column per step. The steps read and write
+        numpy memory directly (``Function.buffer`` for mapaccum): no conversion to and from
+        CasADi matrices, whose cost was as large as the step's own."""
         f = np.asarray(f, float)
         n = f.shape[1]
         fT = np.ascontiguousarray(f.T)                  # column-major f: step j contiguous
-        pT = self._tiled_constants(p, 1 << max(n, 1).bit_length() - 1)   # mapaccum maps p too
         X = np.ascontiguousarray(np.asarray(X0, float).ravel())
         # results, row = step (C order): their memory is CasADi's column-major layout
         Xs, diag, out = np.empty((n, self.nX)), np.empty((n, 2)), np.empty((n, self.nout))
+        if self.step_loop is not None:
+            failed = self.step_loop(X, fT, self._run_constants_of(p), [Xs, diag, out])
+            if failed:
+                raise RuntimeError(f"newmark step loop: evaluation failed ({failed})")
+            return Xs.T, diag.T, out.T
+        pT = self._tiled_constants(p, 1 << max(n, 1).bit_length() - 1)   # mapaccum maps p too
         start = 0
         for bit in reversed(range(max(n, 1).bit_length())):
             size = 1 << bit

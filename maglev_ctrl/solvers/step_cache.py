@@ -56,11 +56,13 @@ def record_path(params) -> Path:
 @dataclass(frozen=True)
 class StepRecord:
     """What a process needs to run a structure's compiled step: the library (``step``, an
-    external Function), the Newton solver ("lu" or "qr") and the run constants' Function."""
+    external Function, loaded from ``library``), the Newton solver ("lu" or "qr") and the
+    run constants' Function."""
 
     step: ca.Function
     linear_solver: str
     constants: ca.Function
+    library: Path
 
 
 def load(params) -> StepRecord | None:
@@ -75,7 +77,7 @@ def load(params) -> StepRecord | None:
             return None
         constants = ca.Function.deserialize(data["constants"])
         return StepRecord(codegen.load_library(data["name"], lib), data["linear_solver"],
-                          constants)
+                          constants, lib)
     except (OSError, ValueError, KeyError, TypeError, RuntimeError):
         return None
 
