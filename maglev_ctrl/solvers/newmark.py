@@ -15,7 +15,8 @@ forces as a fraction of the static magnet force G0, see ``Model.residual_scales`
 ``simulation.unbalanced_tol``. The step is one CasADi Function (speed, step and gains are
 inputs), built once per model structure and reused (compiled once per machine; a later
 process loads it from its record, :mod:`~maglev_ctrl.solvers.step_cache`); a run is a
-handful of ``mapaccum`` calls over it (:mod:`~maglev_ctrl.solvers.simulate`).
+handful of calls of the C loop over it (:mod:`~maglev_ctrl.solvers.step_loop`), or of
+``mapaccum`` where it is not compiled.
 """
 
 from __future__ import annotations
@@ -52,8 +53,8 @@ class NewmarkIntegrator:
     step's input at t1: ``f`` itself, or with a ``forcing`` Function ``forcing(u) -> f``
     evaluated inside the step (the model's: the mode shapes from the vehicle's position,
     :func:`model_forcing`); ``diag = [Newton iterations, RMS scaled residual]``; ``out`` is
-    ``rhs``'s third output at the converged t1. Built once; :meth:`accumulated` gives
-    ``mapaccum`` over it.
+    ``rhs``'s third output at the converged t1. Built once; :meth:`run_steps` advances a
+    chunk of steps (:attr:`step_loop`, or :meth:`accumulated` without compilation).
     """
 
     def __init__(self, rhs: ca.Function, mass: np.ndarray, scales, beta: float, gamma: float,
