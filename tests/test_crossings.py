@@ -427,6 +427,36 @@ def test_stacked_eigenvalues_are_the_one_by_one_values(plant):
     assert abs(many[-1].imag).max() > 1.0
 
 
+def test_block_eigenvalues_are_the_whole_matrix_eigenvalues(model, plant):
+    """ClosedLoop takes the eigenvalues of the diagonal blocks of the closed loop's
+    structure. Before the first girder each window girder mode (modal displacement and
+    velocity) acts on nothing else and is a block of its own, the rest one block; at
+    midspan the first window span's modes join the coupled block and the second's stay
+    apart. The blocks' eigenvalues are those of the whole matrix (np.linalg.eigvals, matched
+    one to one) to 1e-11 of the spectral radius, for P, PI and PID, all magnets and some
+    (the others held with their own PI), at Kp = 0 too (the structure takes Kp nonzero)."""
+    from maglev_ctrl.design.loop import ClosedLoop
+
+    midspan = linearize(model, 0.0, "midspan")
+    for pl, lone in ((plant, ("q_w0_", "q_w1_")), (midspan, ("q_w1_",))):
+        loops = (Loop(), Loop(channels=(0, 3), others=(2.0, 50.0, 0.0)))
+        for loop, gains in zip(loops, ((0.0, 0.0, 0.0), (56.25, 8165.0, 0.0))):
+            cl = ClosedLoop(pl, loop)
+            for g in (gains, (130.0, 0.0, 0.0), (56.25, 8165.0, 0.4), (0.0, 8165.0, 0.0)):
+                whole = np.linalg.eigvals(cl.matrix(*g))
+                blocks = cl.eigenvalues(*g)
+                _, perm = linear_sum_assignment(np.abs(whole[:, None] - blocks[None, :]))
+                assert np.abs(blocks[perm] - whole).max() < 1e-11 * np.abs(whole).max()
+        names = pl.state_names
+        small = [[names[i] for i in b] for grp in cl.blocks(ki=1.0) for b in grp
+                 if len(b) < 10]
+        assert small and all(len(b) == 2 and b[0].startswith(lone) and b[1] == "d" + b[0]
+                             for b in small)
+        assert len(small) == sum(n.startswith(lone) for n in names)
+        big = [b for grp in cl.blocks(ki=1.0) for b in grp if len(b) >= 10]
+        assert len(big) == 1 and len(big[0]) == len(names) + pl.K - 2 * len(small)
+
+
 def test_sweep_grid_is_the_one_by_one_sweep(plant):
     """gain_sweep's stacked grid gives the crossings, windows and grid eigenvalues of the
     same sweep with the eigenvalues one gain at a time (``eig_fun``), bit for bit."""

@@ -49,7 +49,7 @@ from scipy.optimize import brentq, linear_sum_assignment
 
 from ..errors import MaglevError
 from .linearise import LinearPlant
-from .loop import Loop, closed_loop_eigenvalues, closed_loop_eigenvalues_many, loop_frequency_response
+from .loop import ClosedLoop, Loop, loop_frequency_response
 
 __all__ = ["RULES", "UNSTABLE_TOL", "RESOLUTION_RTOL", "Crossing", "UltimatePoint", "gain_sweep",
            "ultimate_point", "apply_rule"]
@@ -125,10 +125,12 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
     n = int(round(per_decade * math.log10(k_max / k_min))) + 1
     ks = np.logspace(math.log10(k_min), math.log10(k_max), n)
     if eig_fun is None:
+        closed = ClosedLoop(plant, loop)
+
         def eig_fun(k):
-            return closed_loop_eigenvalues(plant, loop, *loop.swept_gains(k))
+            return closed.eigenvalues(*loop.swept_gains(k))
         # the grid in stacks (one eigvals call per stack: the same values as one by one)
-        eigs = list(closed_loop_eigenvalues_many(plant, loop, [loop.swept_gains(k) for k in ks]))
+        eigs = list(closed.eigenvalues_many([loop.swept_gains(k) for k in ks]))
     else:
         eigs = [eig_fun(k) for k in ks]
     counts = np.array([_n_unstable(e) for e in eigs])

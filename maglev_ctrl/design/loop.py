@@ -24,7 +24,8 @@ from .freqresp import ModalResponse, direct_response
 from .linearise import LinearPlant
 
 __all__ = ["Loop", "SWEPT_GAINS", "pid_matrices", "pi_controller", "close_loop",
-           "closed_loop_eigenvalues", "closed_loop_eigenvalues_many", "loop_frequency_response"]
+           "closed_loop_eigenvalues", "closed_loop_eigenvalues_many", "ClosedLoop",
+           "loop_frequency_response"]
 
 #: the controller gains a sweep can run over (the others held at ``Loop.base``)
 SWEPT_GAINS = ("kp", "ki", "kd")
@@ -146,8 +147,8 @@ def close_loop(plant: LinearPlant, controller: control.StateSpace,
 
 def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float = 0.0,
                             kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
-    """Eigenvalues (1/s) of the loop closed with the given gains."""
-    return np.linalg.eigvals(close_loop(plant, loop.controller_matrices(plant.K, kp, ki, kd, tf)))
+    """Eigenvalues (1/s) of the loop closed with the given gains (:class:`ClosedLoop`)."""
+    return ClosedLoop(plant, loop, tf).eigenvalues(kp, ki, kd)
 
 
 #: frequencies from which :func:`loop_frequency_response` uses the modal form (below: solves)
@@ -159,29 +160,94 @@ EIG_BATCH = 256
 
 def closed_loop_eigenvalues_many(plant: LinearPlant, loop: Loop, gains, tf: float = 1e-3) -> np.ndarray:
     """:func:`closed_loop_eigenvalues` for each ``(kp, ki, kd)`` of ``gains``, shape
-    (len(gains), N): every closed loop is built as there and their eigenvalues are taken in
-    stacks of ``EIG_BATCH`` (one ``eigvals`` call each; the same LAPACK routine matrix by
-    matrix, so the same values). All rows must give loops of one size (the same
-    controller states: Ki, Kd zero or not alike)."""
-    gains = list(gains)
-    pl = _Plant(plant)
-    out = None
-    for start in range(0, len(gains), EIG_BATCH):
-        stack = np.array([close_loop(pl, loop.controller_matrices(pl.K, *g, tf=tf))
-                          for g in gains[start:start + EIG_BATCH]])
-        ev = np.linalg.eigvals(stack)
-        # complex always: a stack whose eigenvalues are all real comes back real
-        out = np.empty((len(gains), ev.shape[1]), complex) if out is None else out
-        out[start:start + len(ev)] = ev
-    return out if out is not None else np.zeros((0, 0), complex)
+    (len(gains), N) (:meth:`ClosedLoop.eigenvalues_many`)."""
+    return ClosedLoop(plant, loop, tf).eigenvalues_many(gains)
+
+
+class ClosedLoop:
+    """The loop of ``plant`` closed by ``loop``'s controller (derivative filter ``tf``, s),
+    for many gains: the plant's matrices read once, the closed loop built by
+    :func:`close_loop` and its eigenvalues (1/s) taken block by block.
+
+    The blocks are the strongly connected components of the closed loop's structure (which
+    states act on which, whatever the gains' values: the plant's nonzeros and the
+    controller's): ordered by them, the state matrix is block triangular, so its eigenvalues
+    are those of its diagonal blocks, exactly. Before the first girder, the girder modes act
+    on nothing: each is a 2-state block of its own, and the coupled block of the vehicle,
+    magnets and controller is 40 states of the paper's 52 under P control, 48 of 60 under PI
+    (an eigenvalue problem half as costly in flops). Over a girder the blocks are what the coupling leaves. Blocks of one
+    size are taken in one ``eigvals`` call; one gain's eigenvalues are the same numbers
+    whether taken alone or in a stack (:meth:`eigenvalues_many`)."""
+
+    def __init__(self, plant: LinearPlant, loop: Loop, tf: float = 1e-3):
+        self.plant, self.loop, self.tf = _Plant.read(plant), loop, tf
+        self._blocks: dict[tuple, list[np.ndarray]] = {}
+
+    def matrix(self, kp: float, ki: float = 0.0, kd: float = 0.0) -> np.ndarray:
+        """The closed loop's state matrix (:func:`close_loop`)."""
+        pl = self.plant
+        return close_loop(pl, self.loop.controller_matrices(pl.K, kp, ki, kd, self.tf))
+
+    def blocks(self, ki: float = 0.0, kd: float = 0.0) -> list[np.ndarray]:
+        """The diagonal blocks' state indices, grouped by size: one array (blocks, size)
+        per size. The structure depends on the gains only through which are zero (Ki, Kd:
+        which controller states exist); Kp is taken nonzero."""
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        key = (ki != 0, kd != 0)
+        if key not in self._blocks:
+            pl = self.plant
+            unit = self.loop.controller_matrices(pl.K, 1.0, float(key[0]), float(key[1]), self.tf)
+            # |entries|: a sum of products of nonnegative numbers is zero only structurally
+            pattern = close_loop(_Plant(np.abs(pl.A), np.abs(pl.B), np.abs(pl.Ce), pl.K),
+                                 tuple(np.abs(m) for m in unit)) != 0
+            n, labels = connected_components(csr_matrix(pattern), directed=True,
+                                             connection="strong")
+            members = [np.flatnonzero(labels == c) for c in range(n)]
+            sizes = sorted({len(m) for m in members}, reverse=True)
+            self._blocks[key] = [np.array([m for m in members if len(m) == s]) for s in sizes]
+        return self._blocks[key]
+
+    def eigenvalues(self, kp: float, ki: float = 0.0, kd: float = 0.0) -> np.ndarray:
+        """The eigenvalues of the loop closed with these gains (complex)."""
+        return self._eig(self.matrix(kp, ki, kd)[None], ki, kd)[0]
+
+    def eigenvalues_many(self, gains) -> np.ndarray:
+        """:meth:`eigenvalues` for each ``(kp, ki, kd)`` of ``gains``, shape (len(gains), N),
+        in stacks of :data:`EIG_BATCH` closed loops. All rows must give loops of one size
+        (the same controller states: Ki, Kd zero or not alike)."""
+        gains = list(gains)
+        out = None
+        for start in range(0, len(gains), EIG_BATCH):
+            rows = gains[start:start + EIG_BATCH]
+            ev = self._eig(np.array([self.matrix(*g) for g in rows]), *rows[0][1:3])
+            out = np.empty((len(gains), ev.shape[1]), complex) if out is None else out
+            out[start:start + len(ev)] = ev
+        return out if out is not None else np.zeros((0, 0), complex)
+
+    def _eig(self, stack: np.ndarray, ki: float, kd: float) -> np.ndarray:
+        """Eigenvalues of each matrix of ``stack`` (m, N, N), from :meth:`blocks`."""
+        groups = self.blocks(ki, kd)
+        if len(groups) == 1 and groups[0].shape[0] == 1:
+            return np.linalg.eigvals(stack).astype(complex, copy=False)
+        parts = []
+        for idx in groups:
+            sub = stack[:, idx[:, :, None], idx[:, None, :]]           # (m, blocks, s, s)
+            parts.append(np.linalg.eigvals(sub).reshape(len(stack), -1))
+        return np.concatenate(parts, axis=1).astype(complex, copy=False)
 
 
 class _Plant:
-    """A plant's A, B, Ce and K read once (``LinearPlant`` converts them on every access)."""
+    """A plant's A, B, Ce and K, as :func:`close_loop` reads them."""
 
-    def __init__(self, plant: LinearPlant):
-        self.A, self.B, self.Ce, self.K = plant.A, plant.B, plant.Ce, plant.K
+    def __init__(self, A: np.ndarray, B: np.ndarray, Ce: np.ndarray, K: int):
+        self.A, self.B, self.Ce, self.K = A, B, Ce, K
 
+    @classmethod
+    def read(cls, plant: LinearPlant) -> "_Plant":
+        """``plant``'s matrices read once (``LinearPlant`` converts them on every access)."""
+        return cls(plant.A, plant.B, plant.Ce, plant.K)
 
 
 def loop_frequency_response(plant: LinearPlant, loop: Loop, omega: np.ndarray, kp: float,

@@ -16,7 +16,7 @@ import numpy as np
 
 from .crossings import _n_unstable
 from .linearise import LinearPlant
-from .loop import Loop, closed_loop_eigenvalues, loop_frequency_response
+from .loop import ClosedLoop, Loop, loop_frequency_response
 
 __all__ = ["Margins", "margins", "gain_window", "operating_key", "margins_kept"]
 
@@ -50,11 +50,12 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
     the characteristic loci l_i(jw) of L = -C P where |l_i| = 1 (a common phase or delay in
     all channels). Ms: max over w of the largest singular value of (I + L)^-1.
     """
-    ev = closed_loop_eigenvalues(plant, loop, kp, ki, kd, tf)
+    closed = ClosedLoop(plant, loop, tf)
+    ev = closed.eigenvalues(kp, ki, kd)
     max_re = float(ev.real.max())
 
     def eig_alpha(a):
-        return closed_loop_eigenvalues(plant, loop, a * kp, a * ki, a * kd, tf)
+        return closed.eigenvalues(a * kp, a * ki, a * kd)
 
     if _n_unstable(ev) > 0:
         gm_lo = gm_hi = 1.0
