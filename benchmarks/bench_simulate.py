@@ -161,6 +161,35 @@ def _step_alone(model, speed, dt) -> float:
     return _best(lambda: nw.run_steps(X0, u, pi.vector()), reps=15) / len(tt) * 1e6
 
 
+def _report_step_loop(model, speed, dt) -> None:
+    """The chunk's steps by the C loop (``solvers.step_loop``, what a run uses) beside
+    CasADi's ``mapaccum`` of the same compiled step (the path without it), on the same
+    1024 steps, best of 15 each, alternated; and what building the ``mapaccum`` costs."""
+    nw = newmark_for(model)
+    if nw.step_loop is None:
+        print("  step loop: none (compilation off)")
+        return
+    pi = model.run_inputs(speed, aero_on=True, dt=dt)
+    route = Route(model, pi.speed_m_s, pi.dt_s)
+    t = np.arange(1, route.n_steps + 1) * dt
+    tt = t[np.flatnonzero(route.rear_span(t) == 0)[0]:][:1024]
+    u, X0 = step_inputs(route, tt, 0), nw.rest_state(model.equilibrium(pi))
+    t0 = time.perf_counter()
+    nw.step_fast.mapaccum("bench_1024", len(tt), [0], [0])
+    build = time.perf_counter() - t0
+    loop = nw.step_loop
+    timed = {"loop": [], "mapaccum": []}
+    for _ in range(3):
+        timed["loop"].append(_best(lambda: nw.run_steps(X0, u, pi.vector()), reps=5))
+        nw.__dict__["step_loop"] = None                  # the path without the loop
+        timed["mapaccum"].append(_best(lambda: nw.run_steps(X0, u, pi.vector()), reps=5))
+        nw.__dict__["step_loop"] = loop
+    a, b = (min(v) / len(tt) * 1e6 for v in (timed["loop"], timed["mapaccum"]))
+    print(f"  {len(tt)} steps: C loop {a:.2f} us/step, mapaccum {b:.2f} us/step "
+          f"(mapaccum / loop {b / a:.2f}); building the {len(tt)}-step mapaccum "
+          f"{build * 1e3:.0f} ms (once per chunk size, structure and process)")
+
+
 def _report_sweep_runs(model) -> None:
     """All-in cost per step of the runs a study's sweep makes (``record=False``: summary
     only) at the study's 0.5 ms, beside the full record, over the speed range: against the
@@ -226,6 +255,7 @@ def main():
           f"all-in / step {all_in / per_step:.2f} (target 1.3)")
     print(f"  all-in split: step {per_step * 1e6:.1f} + its inputs {forcing * 1e6:.1f} + "
           f"checks, histories, summary {(all_in - per_step - forcing) * 1e6:.1f} us/step")
+    _report_step_loop(model, args.speed, args.dt)
     _report_split(model, args.speed, args.dt, per_step,
                   lambda: _step_alone(model, args.speed, args.dt) * 1e-6)
     _report_sweep_runs(model)
