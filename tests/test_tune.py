@@ -259,6 +259,14 @@ def _pid_after(seconds):
     return os.getpid()
 
 
+def _niceness_after(seconds, parent_pid):
+    import os
+    import time
+    time.sleep(seconds)
+    return (os.getpriority(os.PRIO_PROCESS, 0),
+            "parent" if os.getpid() == parent_pid else "child")
+
+
 def _unpicklable(parent_pid):
     import os
     return lambda: "parent" if os.getpid() == parent_pid else "child"
@@ -316,6 +324,14 @@ def _check_run_jobs():
         time.sleep(0.01)
     assert mark.exists() and run.finish()["bg"] != os.getpid()
     assert run_jobs([Job("", [("one", partial(_pid_after, 0.0))])]) == {"one": os.getpid()}
+    # nice: the child runs at a lower priority (this process's unchanged) and gives the
+    # same values
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    run = start_jobs([Job("", [(i, partial(_niceness_after, 0.05, os.getpid()))])
+                      for i in range(12)], nice=7)
+    got = run.finish()
+    assert set(got.values()) == {(base + 7, "child"), (base, "parent")}
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base
     run = start_jobs([Job("", [("slow", partial(_pid_after, 30.0))])], background=True)
     child = run.child
     run.cancel()

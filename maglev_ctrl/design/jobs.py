@@ -32,13 +32,17 @@ def run_jobs(jobs: list[Job], *, parallel: bool = True, progress=None) -> dict:
     return start_jobs(jobs, parallel=parallel).finish(progress)
 
 
-def start_jobs(jobs: list[Job], *, parallel: bool = True, background: bool = False) -> Running:
+def start_jobs(jobs: list[Job], *, parallel: bool = True, background: bool = False,
+               nice: int = 0) -> Running:
     """Start ``jobs``: with ``parallel`` (and a platform that forks, this process running no
     thread but tqdm's monitor) a forked child begins taking them at once, in order, from a
     shared counter (list the longest first); this process takes its share in
     :meth:`Running.finish`, and may do other work before. Without a child, ``finish``
     computes them all. ``background``: start the child for a single task too (it takes the
-    task while this process works on something else; ``finish`` then waits for it)."""
+    task while this process works on something else; ``finish`` then waits for it).
+    ``nice``: the child lowers its scheduling priority by that much (``os.nice``), for work
+    that is not needed soon: it then takes the cores this process and its more urgent
+    children leave, and what it has not taken by ``finish`` is computed there."""
     run = Running(jobs)
     tasks = sum(len(j.tasks) for j in jobs)
     if parallel and (tasks > 1 or background and tasks) and fork_is_safe():
@@ -49,7 +53,7 @@ def start_jobs(jobs: list[Job], *, parallel: bool = True, background: bool = Fal
         run.conn, child_end = ctx.Pipe(duplex=False)
         sys.stdout.flush(), sys.stderr.flush()     # nothing buffered is written twice
         run.child = ctx.Process(target=_child_jobs, daemon=True,
-                                args=(jobs, run.counter, child_end, os.getpid()))
+                                args=(jobs, run.counter, child_end, os.getpid(), nice))
         try:
             run.child.start()
         except OSError:
@@ -133,11 +137,13 @@ def _claims(counter, n: int):
         yield i
 
 
-def _child_jobs(jobs: list[Job], counter, conn, parent: int) -> None:
+def _child_jobs(jobs: list[Job], counter, conn, parent: int, nice: int = 0) -> None:
     """The forked child of :func:`start_jobs`: jobs from the counter, values sent at the end
     (nothing if they cannot be: the parent then computes them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if nice and hasattr(os, "nice"):
+        os.nice(nice)
     if sys.platform.startswith("linux"):
         try:
             import ctypes

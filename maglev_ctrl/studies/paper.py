@@ -65,6 +65,11 @@ __all__ = ["paper_study", "StudyResult", "CLAIMS", "BANDS", "claim_verdicts", "b
 #: does, instead of leaving a core idle while the study waits for it
 BESIDE_NICE = 10
 
+#: how much the early children (the seeds' rail tables, Fig. 5's numbers) lower their
+#: priority (os.nice): needed only when the runs start and at the figures, they take what the
+#: tuning leaves of the cores instead of slowing its ultimate-gain sweep
+EARLY_NICE = 10
+
 #: irregularity seeds of the main sweep by default
 DEFAULT_SEEDS = 8
 #: seeds of the aerodynamic-table sensitivity sweeps (the first of the study's)
@@ -103,7 +108,7 @@ def start_irregularity_data(model, params: prm.Parameters):
     route = functools.partial(model.rail_irregularity_grid, x0, (x1 - x0) / (n - 1), n)
     return start_jobs([Job(tasks=[("r", lambda: route()[0])])]
                       + [Job(tasks=[(seed, functools.partial(_welch_of, ir, seed))])
-                         for seed in range(1, 21)], background=True)
+                         for seed in range(1, 21)], background=True, nice=EARLY_NICE)
 
 
 def _welch_of(ir, seed: int):
@@ -347,7 +352,7 @@ def start_tables(params: prm.Parameters, seeds) -> tuple:
             for s in seeds]
     args = [a for a in args if not irr.is_tabulated(*a)]     # a second design's: the first's
     return args, start_jobs([Job(tasks=[(i, functools.partial(irr.rail_table, *a))])
-                             for i, a in enumerate(args)], background=True)
+                             for i, a in enumerate(args)], background=True, nice=EARLY_NICE)
 
 
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
