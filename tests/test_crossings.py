@@ -457,6 +457,27 @@ def test_block_eigenvalues_are_the_whole_matrix_eigenvalues(model, plant):
         assert len(big) == 1 and len(big[0]) == len(names) + pl.K - 2 * len(small)
 
 
+def test_a_plant_keeps_its_closed_loops_while_its_system_is_the_same(plant):
+    """ClosedLoop.of is shared by one-gain callers of the same plant, loop and filter; a
+    plant whose system is replaced gets a new one (its matrices, not the old ones)."""
+    import copy
+    import dataclasses
+
+    from maglev_ctrl.design.loop import ClosedLoop
+
+    assert ClosedLoop.of(plant, Loop()) is ClosedLoop.of(plant, Loop())
+    assert ClosedLoop.of(plant, Loop()) is not ClosedLoop.of(plant, Loop(), 2e-3)
+    other = copy.deepcopy(plant)
+    other.sys = control.ss(2.0 * np.asarray(plant.sys.A), plant.sys.B, plant.sys.C, plant.sys.D)
+    closed = ClosedLoop.of(other, Loop())
+    assert closed is not ClosedLoop.of(plant, Loop())
+    assert np.array_equal(closed.plant.A, 2.0 * plant.A)
+    fresh = dataclasses.replace(plant)
+    assert ClosedLoop.of(fresh, Loop()) is not ClosedLoop.of(plant, Loop())
+    assert np.array_equal(closed_loop_eigenvalues(fresh, Loop(), 56.25, 8165.0),
+                          closed_loop_eigenvalues(plant, Loop(), 56.25, 8165.0))
+
+
 def test_sweep_grid_is_the_one_by_one_sweep(plant):
     """gain_sweep's stacked grid gives the crossings, windows and grid eigenvalues of the
     same sweep with the eigenvalues one gain at a time (``eig_fun``), bit for bit."""

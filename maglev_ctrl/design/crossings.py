@@ -125,7 +125,7 @@ def gain_sweep(plant: LinearPlant, loop: Loop, k_min: float = 1e-4, k_max: float
     n = int(round(per_decade * math.log10(k_max / k_min))) + 1
     ks = np.logspace(math.log10(k_min), math.log10(k_max), n)
     if eig_fun is None:
-        closed = ClosedLoop(plant, loop)
+        closed = ClosedLoop.of(plant, loop)
 
         def eig_fun(k):
             return closed.eigenvalues(*loop.swept_gains(k))

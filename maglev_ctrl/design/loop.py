@@ -148,7 +148,7 @@ def close_loop(plant: LinearPlant, controller: control.StateSpace,
 def closed_loop_eigenvalues(plant: LinearPlant, loop: Loop, kp: float, ki: float = 0.0,
                             kd: float = 0.0, tf: float = 1e-3) -> np.ndarray:
     """Eigenvalues (1/s) of the loop closed with the given gains (:class:`ClosedLoop`)."""
-    return ClosedLoop(plant, loop, tf).eigenvalues(kp, ki, kd)
+    return ClosedLoop.of(plant, loop, tf).eigenvalues(kp, ki, kd)
 
 
 #: frequencies from which :func:`loop_frequency_response` uses the modal form (below: solves)
@@ -161,7 +161,7 @@ EIG_BATCH = 256
 def closed_loop_eigenvalues_many(plant: LinearPlant, loop: Loop, gains, tf: float = 1e-3) -> np.ndarray:
     """:func:`closed_loop_eigenvalues` for each ``(kp, ki, kd)`` of ``gains``, shape
     (len(gains), N) (:meth:`ClosedLoop.eigenvalues_many`)."""
-    return ClosedLoop(plant, loop, tf).eigenvalues_many(gains)
+    return ClosedLoop.of(plant, loop, tf).eigenvalues_many(gains)
 
 
 class ClosedLoop:
@@ -182,6 +182,19 @@ class ClosedLoop:
     def __init__(self, plant: LinearPlant, loop: Loop, tf: float = 1e-3):
         self.plant, self.loop, self.tf = _Plant.read(plant), loop, tf
         self._blocks: dict[tuple, list[np.ndarray]] = {}
+
+    @classmethod
+    def of(cls, plant: LinearPlant, loop: Loop, tf: float = 1e-3) -> "ClosedLoop":
+        """The ClosedLoop of ``(plant, loop, tf)``, kept on the plant while its ``sys`` is
+        the same object: callers that take one gain's eigenvalues at a time share its
+        matrices and structure (finding the structure costs about what an eigenvalue
+        problem does)."""
+        kept = plant.__dict__.setdefault("_closed_loops", {})
+        sys_, closed = kept.get((loop, tf), (None, None))
+        if sys_ is not plant.sys:
+            closed = cls(plant, loop, tf)
+            kept[(loop, tf)] = (plant.sys, closed)
+        return closed
 
     def matrix(self, kp: float, ki: float = 0.0, kd: float = 0.0) -> np.ndarray:
         """The closed loop's state matrix (:func:`close_loop`)."""

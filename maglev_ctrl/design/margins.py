@@ -50,7 +50,7 @@ def margins(plant: LinearPlant, loop: Loop, kp: float, ki: float, kd: float = 0.
     the characteristic loci l_i(jw) of L = -C P where |l_i| = 1 (a common phase or delay in
     all channels). Ms: max over w of the largest singular value of (I + L)^-1.
     """
-    closed = ClosedLoop(plant, loop, tf)
+    closed = ClosedLoop.of(plant, loop, tf)
     ev = closed.eigenvalues(kp, ki, kd)
     max_re = float(ev.real.max())
 
