@@ -457,6 +457,30 @@ def test_block_eigenvalues_are_the_whole_matrix_eigenvalues(model, plant):
         assert len(big) == 1 and len(big[0]) == len(names) + pl.K - 2 * len(small)
 
 
+def test_the_closed_loop_matrix_is_close_loop_of_the_controller_bit_for_bit(model, plant):
+    """ClosedLoop.matrix (the parts the gains leave alone kept, the swept magnets'
+    feedthrough and output gains put in) is close_loop of loop.controller_matrices, every
+    bit of every entry (zeros' signs too), at approach and over a girder, P, PI, PID and
+    negative gains, all magnets and some with held magnets of their own PI(D), Ki swept."""
+    from maglev_ctrl.design.loop import ClosedLoop, close_loop
+
+    over = linearize(model, 300.0, 0.3)
+    loops = (Loop(), Loop(channels=(0, 3), others=(2.0, 50.0, 0.0)),
+             Loop(channels=(1,), others=(3.0, 20.0, 0.5)),
+             Loop(channels=(2, 5), swept="ki", base=(10.0, 0.0, 0.1)))
+    gains = [(0.0, 0.0, 0.0), (56.25, 0.0, 0.0), (56.25, 8165.0, 0.0), (56.25, 8165.0, 0.37),
+             (1e-3, 0.0, 2.0), (0.0, 10.0, 0.0), (-5.0, 3.0, -0.2)]
+    for pl in (plant, over):
+        for loop in loops:
+            for tf in (1e-3, 2.5e-3):
+                cl = ClosedLoop(pl, loop, tf)
+                for g in gains:
+                    ref = close_loop(pl, loop.controller_matrices(pl.K, *g, tf=tf))
+                    got = cl.matrix(*g)
+                    assert got.shape == ref.shape
+                    assert np.array_equal(got.view(np.uint64), ref.view(np.uint64)), (loop, g)
+
+
 def test_a_plant_keeps_its_closed_loops_while_its_system_is_the_same(plant):
     """ClosedLoop.of is shared by one-gain callers of the same plant, loop and filter; a
     plant whose system is replaced gets a new one (its matrices, not the old ones)."""

@@ -96,14 +96,20 @@ def pid_matrices(kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 1e-3) 
     States: the integral z (when Ki != 0) and the derivative filter (when Kd != 0), exactly
     the controller states of the nonlinear model.
     """
+    a, b, c, d = _pid_values(kp, ki, kd, tf)
+    return (np.diag(a).reshape(len(a), len(a)), np.array(b, float).reshape(-1, 1),
+            np.array(c, float).reshape(1, -1), np.array([[d]]))
+
+
+def _pid_values(kp: float, ki: float, kd: float, tf: float) -> tuple[list, list, list, float]:
+    """The entries of :func:`pid_matrices`: the states' poles ``a``, input gains ``b``,
+    output gains ``c`` (integral, then filter) and the feedthrough ``d``."""
     a, b, c = [], [], []
     if ki:
         a.append(0.0), b.append(1.0), c.append(ki)
     if kd:
         a.append(-1.0 / tf), b.append(1.0 / tf), c.append(-kd / tf)
-    d = kp + (kd / tf if kd else 0.0)
-    return (np.diag(a).reshape(len(a), len(a)), np.array(b, float).reshape(-1, 1),
-            np.array(c, float).reshape(1, -1), np.array([[d]]))
+    return a, b, c, kp + (kd / tf if kd else 0.0)
 
 
 def pi_controller(K: int, kp: float, ki: float = 0.0, kd: float = 0.0,
@@ -182,6 +188,7 @@ class ClosedLoop:
     def __init__(self, plant: LinearPlant, loop: Loop, tf: float = 1e-3):
         self.plant, self.loop, self.tf = _Plant.read(plant), loop, tf
         self._blocks: dict[tuple, list[np.ndarray]] = {}
+        self._kept: dict[tuple, dict] = {}
 
     @classmethod
     def of(cls, plant: LinearPlant, loop: Loop, tf: float = 1e-3) -> "ClosedLoop":
@@ -197,9 +204,44 @@ class ClosedLoop:
         return closed
 
     def matrix(self, kp: float, ki: float = 0.0, kd: float = 0.0) -> np.ndarray:
-        """The closed loop's state matrix (:func:`close_loop`)."""
-        pl = self.plant
-        return close_loop(pl, self.loop.controller_matrices(pl.K, kp, ki, kd, self.tf))
+        """The closed loop's state matrix: :func:`close_loop` of the controller of
+        ``loop.controller_matrices``, entry for entry (``tests/test_crossings.py``), from
+        the parts the gains do not change (the controller's states and their rows, kept per
+        structure) and the swept magnets' feedthrough and output gains
+        (:func:`_pid_values`): ``B Dc`` is ``B`` times the feedthroughs by column, ``B Cc``
+        the column of each state's magnet times its output gain."""
+        parts = self._parts(ki != 0, kd != 0)
+        _, _, c_swept, d_swept = _pid_values(kp, ki, kd, self.tf)
+        d, c = parts["d"].copy(), parts["c"].copy()
+        d[parts["swept"]] = d_swept
+        if len(parts["swept_rows"]):
+            c[parts["swept_rows"]] = np.tile(c_swept, len(parts["swept"]))
+        pl, n = self.plant, self.plant.A.shape[0]
+        out = parts["base"].copy()
+        out[:n, :n] = pl.A + (pl.B * d) @ pl.Ce
+        out[:n, n:] = pl.B[:, parts["owner"]] * c + 0.0      # + 0.0: a zero is +0 there too
+        return out
+
+    def _parts(self, with_ki: bool, with_kd: bool) -> dict:
+        """What :meth:`matrix` keeps per controller structure: the closed loop's rows of
+        the controller states (``Bc Ce``, ``Ac``), each state's magnet, the swept magnets
+        and their states' positions, and the held magnets' feedthroughs and output gains."""
+        key = (with_ki, with_kd)
+        if key not in self._kept:
+            pl, loop = self.plant, self.loop
+            Ac, Bc, Cc, Dc = loop.controller_matrices(pl.K, 1.0, float(with_ki), float(with_kd),
+                                                      self.tf)
+            n, nc = pl.A.shape[0], Ac.shape[0]
+            base = np.zeros((n + nc, n + nc))
+            base[n:, :n] = Bc @ pl.Ce
+            base[n:, n:] = Ac
+            owner = np.argmax(Bc != 0, axis=1) if nc else np.zeros(0, int)
+            swept = np.array([k for k in range(pl.K)
+                              if loop.channels is None or k in loop.channels], int)
+            self._kept[key] = dict(base=base, owner=owner, swept=swept,
+                                   swept_rows=np.flatnonzero(np.isin(owner, swept)),
+                                   d=np.diag(Dc).copy(), c=Cc[owner, np.arange(nc)].copy())
+        return self._kept[key]
 
     def blocks(self, ki: float = 0.0, kd: float = 0.0) -> list[np.ndarray]:
         """The diagonal blocks' state indices, grouped by size: one array (blocks, size)
