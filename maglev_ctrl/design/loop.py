@@ -172,8 +172,8 @@ def closed_loop_eigenvalues_many(plant: LinearPlant, loop: Loop, gains, tf: floa
 
 class ClosedLoop:
     """The loop of ``plant`` closed by ``loop``'s controller (derivative filter ``tf``, s),
-    for many gains: the plant's matrices read once, the closed loop built by
-    :func:`close_loop` and its eigenvalues (1/s) taken block by block.
+    for many gains: the plant's matrices read once, the closed loop's state matrix that of
+    :func:`close_loop` (:meth:`matrix`) and its eigenvalues (1/s) taken block by block.
 
     The blocks are the strongly connected components of the closed loop's structure (which
     states act on which, whatever the gains' values: the plant's nonzeros and the
@@ -181,9 +181,10 @@ class ClosedLoop:
     are those of its diagonal blocks, exactly. Before the first girder, the girder modes act
     on nothing: each is a 2-state block of its own, and the coupled block of the vehicle,
     magnets and controller is 40 states of the paper's 52 under P control, 48 of 60 under PI
-    (an eigenvalue problem half as costly in flops). Over a girder the blocks are what the coupling leaves. Blocks of one
-    size are taken in one ``eigvals`` call; one gain's eigenvalues are the same numbers
-    whether taken alone or in a stack (:meth:`eigenvalues_many`)."""
+    (an eigenvalue problem half as costly in flops). Over a girder the blocks are what the
+    coupling leaves. Blocks of one size are taken in one ``eigvals`` call; one gain's
+    eigenvalues are the same numbers whether taken alone or in a stack
+    (:meth:`eigenvalues_many`)."""
 
     def __init__(self, plant: LinearPlant, loop: Loop, tf: float = 1e-3):
         self.plant, self.loop, self.tf = _Plant.read(plant), loop, tf
