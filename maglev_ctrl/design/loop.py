@@ -188,8 +188,7 @@ class ClosedLoop:
 
     def __init__(self, plant: LinearPlant, loop: Loop, tf: float = 1e-3):
         self.plant, self.loop, self.tf = _Plant.read(plant), loop, tf
-        self._blocks: dict[tuple, list[np.ndarray]] = {}
-        self._kept: dict[tuple, dict] = {}
+        self._kept: dict[tuple, dict] = {}      # per controller structure: _structure
 
     @classmethod
     def of(cls, plant: LinearPlant, loop: Loop, tf: float = 1e-3) -> "ClosedLoop":
@@ -211,7 +210,7 @@ class ClosedLoop:
         structure) and the swept magnets' feedthrough and output gains
         (:func:`_pid_values`): ``B Dc`` is ``B`` times the feedthroughs by column, ``B Cc``
         the column of each state's magnet times its output gain."""
-        parts = self._parts(ki != 0, kd != 0)
+        parts = self._structure(ki != 0, kd != 0)
         _, _, c_swept, d_swept = _pid_values(kp, ki, kd, self.tf)
         d, c = parts["d"].copy(), parts["c"].copy()
         d[parts["swept"]] = d_swept
@@ -223,15 +222,26 @@ class ClosedLoop:
         out[:n, n:] = pl.B[:, parts["owner"]] * c + 0.0      # + 0.0: a zero is +0 there too
         return out
 
-    def _parts(self, with_ki: bool, with_kd: bool) -> dict:
-        """What :meth:`matrix` keeps per controller structure: the closed loop's rows of
-        the controller states (``Bc Ce``, ``Ac``), each state's magnet, the swept magnets
-        and their states' positions, and the held magnets' feedthroughs and output gains."""
+    def blocks(self, ki: float = 0.0, kd: float = 0.0) -> list[np.ndarray]:
+        """The diagonal blocks' state indices, grouped by size: one array (blocks, size)
+        per size. The structure depends on the gains only through which are zero (Ki, Kd:
+        which controller states exist); Kp is taken nonzero."""
+        return self._structure(ki != 0, kd != 0)["blocks"]
+
+    def _structure(self, with_ki: bool, with_kd: bool) -> dict:
+        """What the gains leave alone, per controller structure (the controller with unit
+        gains where the swept ones are nonzero): for :meth:`matrix` the closed loop's rows
+        of the controller states (``Bc Ce``, ``Ac``), each state's magnet, the swept magnets
+        and their states' positions, the held magnets' feedthroughs and output gains; for
+        :meth:`blocks` the strongly connected components of the closed loop's structure."""
         key = (with_ki, with_kd)
         if key not in self._kept:
+            from scipy.sparse import csr_matrix
+            from scipy.sparse.csgraph import connected_components
+
             pl, loop = self.plant, self.loop
-            Ac, Bc, Cc, Dc = loop.controller_matrices(pl.K, 1.0, float(with_ki), float(with_kd),
-                                                      self.tf)
+            unit = loop.controller_matrices(pl.K, 1.0, float(with_ki), float(with_kd), self.tf)
+            Ac, Bc, Cc, Dc = unit
             n, nc = pl.A.shape[0], Ac.shape[0]
             base = np.zeros((n + nc, n + nc))
             base[n:, :n] = Bc @ pl.Ce
@@ -239,31 +249,19 @@ class ClosedLoop:
             owner = np.argmax(Bc != 0, axis=1) if nc else np.zeros(0, int)
             swept = np.array([k for k in range(pl.K)
                               if loop.channels is None or k in loop.channels], int)
-            self._kept[key] = dict(base=base, owner=owner, swept=swept,
-                                   swept_rows=np.flatnonzero(np.isin(owner, swept)),
-                                   d=np.diag(Dc).copy(), c=Cc[owner, np.arange(nc)].copy())
-        return self._kept[key]
-
-    def blocks(self, ki: float = 0.0, kd: float = 0.0) -> list[np.ndarray]:
-        """The diagonal blocks' state indices, grouped by size: one array (blocks, size)
-        per size. The structure depends on the gains only through which are zero (Ki, Kd:
-        which controller states exist); Kp is taken nonzero."""
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import connected_components
-
-        key = (ki != 0, kd != 0)
-        if key not in self._blocks:
-            pl = self.plant
-            unit = self.loop.controller_matrices(pl.K, 1.0, float(key[0]), float(key[1]), self.tf)
             # |entries|: a sum of products of nonnegative numbers is zero only structurally
             pattern = close_loop(_Plant(np.abs(pl.A), np.abs(pl.B), np.abs(pl.Ce), pl.K),
                                  tuple(np.abs(m) for m in unit)) != 0
-            n, labels = connected_components(csr_matrix(pattern), directed=True,
+            m, labels = connected_components(csr_matrix(pattern), directed=True,
                                              connection="strong")
-            members = [np.flatnonzero(labels == c) for c in range(n)]
-            sizes = sorted({len(m) for m in members}, reverse=True)
-            self._blocks[key] = [np.array([m for m in members if len(m) == s]) for s in sizes]
-        return self._blocks[key]
+            members = [np.flatnonzero(labels == c) for c in range(m)]
+            sizes = sorted({len(b) for b in members}, reverse=True)
+            self._kept[key] = dict(
+                base=base, owner=owner, swept=swept,
+                swept_rows=np.flatnonzero(np.isin(owner, swept)),
+                d=np.diag(Dc).copy(), c=Cc[owner, np.arange(nc)].copy(),
+                blocks=[np.array([b for b in members if len(b) == s]) for s in sizes])
+        return self._kept[key]
 
     def eigenvalues(self, kp: float, ki: float = 0.0, kd: float = 0.0) -> np.ndarray:
         """The eigenvalues of the loop closed with these gains (complex)."""

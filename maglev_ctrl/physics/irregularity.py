@@ -164,7 +164,7 @@ def tabulated(ir: Irregularity, x_start: float, x_lo: float, x_hi: float, spacin
     table, and worker processes forked after a table was made inherit it: a new seed costs
     0.06-0.1 s of tabulation for the preset, two crossings at 700 km/h. ``table``: the same
     :func:`rail_table` made elsewhere (another process: the same numbers), kept as this
-    profile's table; ``grid``: :func:`rail_table`'s."""
+    profile's table; ``grid``: :func:`rail_table`'s (needed when ``table`` is None)."""
     key = _table_key(ir, x_start, x_lo, x_hi, spacing)
     if key in _tables:
         _tables.move_to_end(key)
@@ -177,14 +177,12 @@ def tabulated(ir: Irregularity, x_start: float, x_lo: float, x_hi: float, spacin
 
 
 def rail_table(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,
-               spacing: float, grid=None) -> "HermiteProfile":
-    """The :class:`HermiteProfile` of :func:`profile_function` ``(ir, x_start)`` on
-    ``[x_lo, x_hi]`` (m) at ``spacing``, its grid values by ``grid(x0, h, n)`` (default
-    :func:`on_grid` of that profile; the model passes its own,
-    :attr:`~maglev_ctrl.physics.model.Model.rail_irregularity_grid`). Not cached:
-    :func:`tabulated` keeps it."""
-    return HermiteProfile(None, x_lo, x_hi, spacing,
-                          grid or functools.partial(on_grid, ir, x_start))
+               spacing: float, grid) -> "HermiteProfile":
+    """The :class:`HermiteProfile` of the profile ``(ir, x_start)`` on ``[x_lo, x_hi]`` (m)
+    at ``spacing``, its grid values by ``grid(x0, h, n)``: the model's,
+    :attr:`~maglev_ctrl.physics.model.Model.rail_irregularity_grid` (:func:`on_grid` of
+    that profile). Not cached: :func:`tabulated` keeps it."""
+    return HermiteProfile(None, x_lo, x_hi, spacing, grid)
 
 
 def _table_key(ir: Irregularity, x_start: float, x_lo: float, x_hi: float,

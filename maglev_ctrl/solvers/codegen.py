@@ -27,7 +27,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compiled", "compiled_library", "generated_source", "library", "load_library", "cache_dir", "enabled", "compiler"]
+__all__ = ["compiled", "compiled_library", "generated_source", "library", "load_library",
+           "cache_dir", "enabled", "compiler"]
 
 _loaded: dict[str, ca.Function] = {}
 _warned = False

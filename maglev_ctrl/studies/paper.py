@@ -348,11 +348,13 @@ def start_tables(params: prm.Parameters, seeds) -> tuple:
     rail and the geometry only, not on the gains the tuning sets."""
     from ..design.jobs import Job, start_jobs
 
-    args = [Model(params.replace(**{"irregularity.seed": int(s)})).rail_table_args()
-            for s in seeds]
-    args = [a for a in args if not irr.is_tabulated(*a)]     # a second design's: the first's
-    return args, start_jobs([Job(tasks=[(i, functools.partial(irr.rail_table, *a))])
-                             for i, a in enumerate(args)], background=True, nice=EARLY_NICE)
+    models = [Model(params.replace(**{"irregularity.seed": int(s)})) for s in seeds]
+    # a second design's seeds: the first's tables, held already
+    models = [m for m in models if not irr.is_tabulated(*m.rail_table_args())]
+    args = [m.rail_table_args() for m in models]
+    jobs = [Job(tasks=[(i, functools.partial(irr.rail_table, *a, m.rail_irregularity_grid))])
+            for i, (a, m) in enumerate(zip(args, models))]
+    return args, start_jobs(jobs, background=True, nice=EARLY_NICE)
 
 
 def _design_runs(p: prm.Parameters, out: Path, seed_list: list[int], *, quick: bool, dt: float,
